@@ -1,0 +1,53 @@
+"""hydrolift: a valve-controlled hydraulic lifting arm and the ADRAC controller of
+Yang, Zhou and Deng, "Active Disturbance Rejection Adaptive Control for Hydraulic Lifting Systems
+with Valve Dead-Zone", Electronics 2022, 11, 1788.
+
+Importing hydrolift turns on JAX's float64 mode (``jax_enable_x64``), which the hydraulic
+pressures (1e7 Pa next to leakage flows of 1e-5 m^3/s) need. This changes JAX's default dtype
+for the whole process. Set the environment variable ``HYDROLIFT_NO_X64=1`` before the import to
+keep JAX's setting; hydrolift then refuses to simulate in float32 with a clear error.
+"""
+
+import os as _os
+
+import jax as _jax
+
+if _os.environ.get("HYDROLIFT_NO_X64", "") not in ("1", "true", "yes"):
+    _jax.config.update("jax_enable_x64", True)
+
+from .errors import ConfigError, HydroliftError  # noqa: E402
+from .params import DisturbanceParams, PlantParams, SimulationSettings, ValveParams  # noqa: E402
+from .config import PlantSet, load_gains, load_plant_set, shipped_sets  # noqa: E402
+from .controllers import ADRAC, ADRACGains, OpenLoop, ac, adrac, adrc  # noqa: E402
+from .plant import check_feasibility, equilibrium_state, vector_field  # noqa: E402
+from .reduced import theta_true  # noqa: E402
+from .simulate import Limits, Trajectory, simulate, simulate_batch  # noqa: E402
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "ConfigError",
+    "HydroliftError",
+    "PlantParams",
+    "ValveParams",
+    "DisturbanceParams",
+    "SimulationSettings",
+    "PlantSet",
+    "load_plant_set",
+    "load_gains",
+    "shipped_sets",
+    "ADRAC",
+    "ADRACGains",
+    "OpenLoop",
+    "adrac",
+    "adrc",
+    "ac",
+    "check_feasibility",
+    "equilibrium_state",
+    "vector_field",
+    "theta_true",
+    "Limits",
+    "Trajectory",
+    "simulate",
+    "simulate_batch",
+]

@@ -1,0 +1,108 @@
+"""Named parameter sets shipped as TOML files, and loading of the user's own files.
+
+A plant set file has the tables ``[plant]``, ``[valve]`` and ``[disturbance]`` (the last may be
+omitted or written ``[disturbance] none = true`` for no disturbance); a gain set file has a
+``[gains]`` table. Both may carry a top-level ``name``. Everything loads through the same
+validation as the constructors of :mod:`hydrolift.params`, and every problem raises
+:class:`~hydrolift.errors.ConfigError` naming the file and the field.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from .controllers.adrac import ADRACGains
+from .errors import ConfigError, closest_name
+from .params import DisturbanceParams, PlantParams, ValveParams, from_mapping
+
+__all__ = ["PlantSet", "load_plant_set", "load_gains", "shipped_sets", "read_toml"]
+
+
+@dataclass(frozen=True)
+class PlantSet:
+    """A named plant: the arm, its valve dead-zone and the disturbances acting on it."""
+
+    name: str
+    plant: PlantParams
+    valve: ValveParams
+    disturbance: DisturbanceParams
+
+
+def shipped_sets() -> list[str]:
+    """Names of the parameter and gain sets that ship with hydrolift."""
+    return sorted(p.name[:-5] for p in resources.files("hydrolift.data").iterdir() if p.name.endswith(".toml"))
+
+
+def _resolve(name_or_path: str | Path) -> tuple[str, str]:
+    """(text, source) of a shipped set name or a file path."""
+    path = Path(name_or_path)
+    if path.suffix == ".toml" or path.exists() or "/" in str(name_or_path):
+        try:
+            return path.read_text(encoding="utf-8"), str(path)
+        except FileNotFoundError:
+            raise ConfigError("file", str(path), "an existing TOML file or a shipped set name", None) from None
+        except (OSError, UnicodeDecodeError) as err:
+            raise ConfigError("file", str(path), f"a readable UTF-8 TOML file ({err.__class__.__name__})", None) from None
+    names = shipped_sets()
+    if str(name_or_path) not in names:
+        hint = closest_name(str(name_or_path), names)
+        valid = f"a TOML file or a shipped set ({', '.join(names)})" + (f": did you mean '{hint}'?" if hint else "")
+        raise ConfigError("set", str(name_or_path), valid)
+    text = resources.files("hydrolift.data").joinpath(f"{name_or_path}.toml").read_text(encoding="utf-8")
+    return text, f"{name_or_path} (shipped)"
+
+
+def read_toml(text: str, source: str) -> dict[str, Any]:
+    """Parse TOML text, turning a syntax error into a ConfigError naming the file."""
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError("TOML syntax", str(err), "a valid TOML document", source) from None
+
+
+def _check_top(data: dict, allowed: tuple[str, ...], source: str) -> None:
+    for key in data:
+        if key not in allowed:
+            hint = closest_name(key, allowed)
+            valid = f"a known table: did you mean '{hint}'?" if hint else f"one of {', '.join(allowed)}"
+            raise ConfigError(key, data[key] if not isinstance(data[key], dict) else "[table]", valid, source)
+    name = data.get("name")
+    if name is not None and not isinstance(name, str):
+        raise ConfigError("name", name, "a string", source)
+
+
+def load_plant_set(name_or_path: str | Path = "paper") -> PlantSet:
+    """Load a plant set: a shipped name (``"paper"``, ``"paper_table1_literal"``) or a TOML path."""
+    text, source = _resolve(name_or_path)
+    data = read_toml(text, source)
+    _check_top(data, ("name", "plant", "valve", "disturbance"), source)
+    for table in ("plant", "valve"):
+        if table not in data:
+            raise ConfigError(table, None, f"a [{table}] table (it is missing)", source)
+    plant = from_mapping(PlantParams, data["plant"], source=source, section="plant")
+    valve = from_mapping(ValveParams, data["valve"], source=source, section="valve")
+    dist_data = data.get("disturbance", {"none": True})
+    if not isinstance(dist_data, dict):
+        raise ConfigError("disturbance", dist_data, "a [disturbance] table", source)
+    if "none" in dist_data:
+        if dist_data["none"] is not True or len(dist_data) != 1:
+            raise ConfigError("disturbance.none", dist_data["none"], "true, alone in its table (or the d1_/d21_/d22_ keys)", source)
+        disturbance = DisturbanceParams.none()
+    else:
+        disturbance = from_mapping(DisturbanceParams, dist_data, source=source, section="disturbance")
+    name = data.get("name") or Path(str(name_or_path)).stem
+    return PlantSet(name, plant, valve, disturbance)
+
+
+def load_gains(name_or_path: str | Path = "adrac_paper") -> ADRACGains:
+    """Load an ADRAC gain set: a shipped name (``"adrac_paper"``) or a TOML path."""
+    text, source = _resolve(name_or_path)
+    data = read_toml(text, source)
+    _check_top(data, ("name", "gains"), source)
+    if "gains" not in data:
+        raise ConfigError("gains", None, "a [gains] table (it is missing)", source)
+    return ADRACGains.from_mapping(data["gains"], source=source)

@@ -1,0 +1,302 @@
+"""The active disturbance rejection adaptive controller (ADRAC) of Section 3, eqs. (17)-(42),
+and its two baselines: ADRC (``Gamma = 0``) and AC (``omega_o1 = omega_o2 = 0``), Section 4.
+
+A controller is a pytree (:class:`ADRAC`) with pure ``init`` and ``step`` methods over an explicit
+state (:class:`ADRACState`)::
+
+    ctrl = ADRAC(gains, model, Ts)
+    state = ctrl.init(t0, measurement, reference)
+    u, state, log = ctrl.step(state, t, measurement, reference)
+
+``measurement`` is ``(q, qdot, P1, P2)``; ``reference`` is ``(x1d, dx1d, ddx1d, dddx1d)``. The gains
+and the model are leaves (traced values), so ADRAC, ADRC and AC share one compiled function and
+can be stacked and ``vmap``-ped. Where the implementation departs from the printed equations,
+the comment names the entry of docs/paper-deviations.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, Mapping, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..errors import ConfigError
+from ..observers import ESODiscretisation, discretise, eso_step
+from ..params import PlantParams, _check_fields, from_mapping, param, pytree_dataclass
+from ..plant import stroke_gradient
+from ..reduced import g2, g3, g4, phi2, phi3, x3_from_pressures
+
+__all__ = ["ADRACGains", "ADRAC", "ADRACState", "projection", "projected_update", "adrac", "adrc", "ac"]
+
+# P1 B1 and P2 B3 of eq. (42), with P1, P2 of eq. (33) and B1 = [0,1,0], B3 = [1,0].
+_P1_B1 = np.array([-0.5, 1.0, -0.5])
+_P2_B3 = np.array([0.5, -0.5])
+
+
+@pytree_dataclass
+@dataclass(frozen=True)
+class ADRACGains:
+    """Gains, bounds and initial estimates of the ADRAC (Section 4 gives the paper's values).
+
+    ``Gamma``, ``theta_min``, ``theta_max`` and ``theta_hat0`` are 6-vectors in the units of theta
+    (eq. 17). ``theta4_floor`` and ``g2_floor`` guard the division of eq. (40).
+    """
+
+    k1: float = param("1/s", "feedback gain of z1, eq. (34)", nonnegative=True)
+    k2: float = param("1/s", "feedback gain of z2, eq. (36)", nonnegative=True)
+    k3: float = param("1/s", "feedback gain of z3, eq. (40)", nonnegative=True)
+    Gamma: tuple = param("(units of theta)^2 / (units of tau)", "diagonal of the adaptation rate matrix, eq. (21)", nonnegative=True)
+    a2: float = param("-", "weight of z2 in tau, eq. (42)", nonnegative=True)
+    a3: float = param("-", "weight of z3 in tau, eq. (42)", nonnegative=True)
+    c2: float = param("-", "weight of the ESO (24) term in tau, eq. (42)", nonnegative=True)
+    c3: float = param("-", "weight of the ESO (25) term in tau, eq. (42)", nonnegative=True)
+    omega_o1: float = param("rad/s", "bandwidth of ESO (24)", nonnegative=True)
+    omega_o2: float = param("rad/s", "bandwidth of ESO (25)", nonnegative=True)
+    theta_min: tuple = param("units of theta", "lower bounds of theta, eq. (19)")
+    theta_max: tuple = param("units of theta", "upper bounds of theta, eq. (19)")
+    theta_hat0: tuple = param("units of theta", "initial estimate, eq. (21)")
+    theta4_floor: float = param(
+        "m^3/(s V kg m^2) * Pa", "smallest theta_hat_4 used in the division of eq. (40) (theta_min_4 = 0 would divide by zero)",
+        positive=True, default=1.0e-6,
+    )
+    g2_floor: float = param("sqrt(Pa)/m", "smallest g2 used in the division of eq. (40)", positive=True, default=1.0)
+
+    def __post_init__(self):
+        _check_fields(self)
+        if isinstance(self.k1, jax.core.Tracer):
+            return
+        for name in ("Gamma", "theta_min", "theta_max", "theta_hat0"):
+            value = np.asarray(getattr(self, name), dtype=float)
+            if value.shape != (6,):
+                raise ConfigError(name, getattr(self, name), "a list of 6 numbers, one per entry of theta (eq. 17)")
+        lo, hi, th0 = (np.asarray(getattr(self, n), dtype=float) for n in ("theta_min", "theta_max", "theta_hat0"))
+        for i in range(6):
+            if lo[i] > hi[i]:
+                raise ConfigError(f"theta_min[{i}]", float(lo[i]), f"a bound <= theta_max[{i}] = {hi[i]:g}")
+            if not lo[i] <= th0[i] <= hi[i]:
+                raise ConfigError(f"theta_hat0[{i}]", float(th0[i]), f"a value inside [theta_min[{i}], theta_max[{i}]] = [{lo[i]:g}, {hi[i]:g}]")
+
+    def replace(self, **changes) -> "ADRACGains":
+        """A copy with some gains changed (validated)."""
+        return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any], source: str | None = None) -> "ADRACGains":
+        return from_mapping(cls, data, source=source, section="gains")
+
+
+class ADRACState(NamedTuple):
+    """Explicit controller state carried from sample to sample."""
+
+    theta_hat: jnp.ndarray  # (6,), eq. (21)
+    eso1: jnp.ndarray  # (3,) [x1hat, x2hat, xe1hat], eq. (24)
+    eso2: jnp.ndarray  # (2,) [x3hat, xe2hat], eq. (25)
+    d1: ESODiscretisation
+    d2: ESODiscretisation
+    guard_count: jnp.ndarray  # samples at which the division guard of eq. (40) acted
+
+
+def projection(theta_hat, v, theta_min, theta_max):
+    """Discontinuous projection Proj_theta_hat(v) of eq. (20), componentwise.
+
+    Zero where ``theta_hat_i`` is at (or beyond) its upper bound and ``v_i > 0``, or at its lower
+    bound and ``v_i < 0``; ``v_i`` otherwise. (The paper's first case reads ``theta_i =
+    theta_imax``; the estimate is meant, D6.)
+    """
+    block = ((theta_hat >= theta_max) & (v > 0)) | ((theta_hat <= theta_min) & (v < 0))
+    return jnp.where(block, 0.0, v)
+
+
+def projected_update(theta_hat, Gamma, tau, theta_min, theta_max, Ts):
+    """Discrete adaptation law (21): ``clip(theta_hat + Ts Proj(Gamma tau), theta_min, theta_max)``.
+
+    The Euler step of (21) could step past a bound inside one sample; clipping (the Euclidean
+    projection onto the box, which for a diagonal Gamma is also the Gamma^-1-weighted one) keeps
+    theta_hat in Omega_theta at every sample, and (23) holds in the discrete form
+    ``(theta_hat+ - theta)^T [Gamma^-1 (theta_hat+ - theta_hat)/Ts - tau] <= 0`` (D7).
+    """
+    step = Ts * projection(theta_hat, Gamma * tau, theta_min, theta_max)
+    return jnp.clip(theta_hat + step, theta_min, theta_max)
+
+
+def _safe_div(a, b):
+    """``a / b`` where ``b != 0``, else 0 (the observer terms of tau for a zero bandwidth)."""
+    ok = b != 0
+    return jnp.where(ok, a / jnp.where(ok, b, 1.0), 0.0)
+
+
+@pytree_dataclass
+@dataclass(frozen=True)
+class ADRAC:
+    """ADRAC controller, eqs. (20)-(42): projection adaptation, two ESOs and backstepping.
+
+    Parameters
+    ----------
+    gains : ADRACGains
+        Gains, bounds and initial estimates.
+    model : PlantParams
+        What the controller knows of the arm: the geometry (L1-L4, q0, beta0), areas, volumes,
+        pressures, J, g and the friction shape. m, B, A_f, beta_e, k_t and C_t in it are unused:
+        they enter only through theta_hat.
+    Ts : float
+        Sample time, s (for the observer discretisation and the adaptation step).
+    """
+
+    gains: ADRACGains
+    model: PlantParams
+    Ts: float
+
+    # ---- eqs. (34), (36): the virtual controls ------------------------------------------------
+    def alpha2(self, ref, x1, x2, theta_hat, xe1_hat):
+        """Virtual control alpha2 = alpha2a + alpha2s, eqs. (34) and (36).
+
+        ``ref = (x1d, dx1d, ddx1d)``; ``alpha1 = dx1d - k1 z1``; ``dalpha1 = ddx1d - k1 (x2 - dx1d)``
+        (z1dot with the measured velocity); ``z2 = x2 - alpha1``.
+        """
+        g, p = self.gains, self.model
+        x1d, dx1d, ddx1d = ref[0], ref[1], ref[2]
+        z1 = x1 - x1d
+        alpha1 = dx1d - g.k1 * z1
+        dalpha1 = ddx1d - g.k1 * (x2 - dx1d)
+        z2 = x2 - alpha1
+        lever = stroke_gradient(x1, p)
+        return (-theta_hat @ phi2(x1, x2, p) + dalpha1 - xe1_hat - g.k2 * z2) / lever
+
+    def tau(self, u, z2, z3, dalpha2_dx2, x1, x2, x3, eso1, eso2):
+        """Adaptation function tau of eq. (42), with the measurable observer errors only.
+
+        ``eta = [x1hat - x1, (x2hat - x2)/w1, (xe1hat - xe1)/w1^2]`` and ``chi = [x3hat - x3,
+        (xe2hat - xe2)/w2]``: the disturbance estimation errors xe1tilde, xe2tilde are not
+        measurable and are set to zero (D10). With a zero bandwidth (AC) the observer terms are
+        zero: the AC has no observer in its Lyapunov function (D11).
+        """
+        g, p = self.gains, self.model
+        f2 = phi2(x1, x2, p)
+        f3 = phi3(u, x1, x2, x3, p)
+        w1, w2 = g.omega_o1, g.omega_o2
+        eta = jnp.stack([eso1[0] - x1, _safe_div(eso1[1] - x2, w1), 0.0])
+        chi = jnp.stack([eso2[0] - x3, 0.0])
+        eta_term = _safe_div(g.c2 * (eta @ _P1_B1), w1) * jnp.where(w1 != 0, 1.0, 0.0)
+        chi_term = g.c3 * (chi @ _P2_B3) * jnp.where(w2 != 0, 1.0, 0.0)
+        return g.a2 * f2 * z2 + g.a3 * (f3 - dalpha2_dx2 * f2) * z3 + eta_term * f2 + chi_term * f3
+
+    # ---- the controller interface --------------------------------------------------------------
+    def init(self, t0, measurement, reference) -> ADRACState:
+        """Initial state: theta_hat(0), observers started at the measured state, zero disturbance."""
+        g, p = self.gains, self.model
+        q, qdot, P1, P2 = measurement[0], measurement[1], measurement[2], measurement[3]
+        x3 = x3_from_pressures(P1, P2, p)
+        return ADRACState(
+            theta_hat=jnp.asarray(g.theta_hat0, dtype=float),
+            eso1=jnp.stack([q, qdot, 0.0]),
+            eso2=jnp.stack([x3, 0.0]),
+            d1=discretise(3, g.omega_o1, 1, self.Ts),
+            d2=discretise(2, g.omega_o2, 0, self.Ts),
+            guard_count=jnp.zeros((), dtype=jnp.int32),
+        )
+
+    def step(self, state: ADRACState, t, measurement, reference):
+        """One sample: control law (40), then adaptation (21) and observers (24)-(25) advanced.
+
+        Returns ``(u, new_state, log)``; ``log`` holds the estimates used to compute ``u``.
+        """
+        g, p = self.gains, self.model
+        x1, x2, P1, P2 = measurement[0], measurement[1], measurement[2], measurement[3]
+        x3 = x3_from_pressures(P1, P2, p)
+        theta_hat, eso1, eso2 = state.theta_hat, state.eso1, state.eso2
+        xe1_hat, xe2_hat = eso1[2], eso2[1]
+        theta_min = jnp.asarray(g.theta_min, dtype=float)
+        theta_max = jnp.asarray(g.theta_max, dtype=float)
+        Gamma = jnp.asarray(g.Gamma, dtype=float)
+        ref = reference[:3]
+        dref = reference[1:4]  # d/dt (x1d, dx1d, ddx1d): needs the third derivative (Assumption 2)
+
+        z1 = x1 - reference[0]
+        z2 = x2 - (reference[1] - g.k1 * z1)
+        primals = (ref, x1, x2, theta_hat, xe1_hat)
+        alpha2, dalpha2_dx2 = jax.jvp(
+            self.alpha2, primals, (jnp.zeros(3), 0.0, 1.0, jnp.zeros(6), 0.0)
+        )
+        z3 = x3 - alpha2
+
+        # theta_hat_dot of (21). alpha2 depends on theta_hat_1..3 only, and tau_1..3 do not depend
+        # on u (phi3_1..3 = 0), so the rate that alpha2dot_c needs is exact before u is known (D9).
+        theta_rate_pre = projection(
+            theta_hat, Gamma * self.tau(0.0, z2, z3, dalpha2_dx2, x1, x2, x3, eso1, eso2), theta_min, theta_max
+        )
+        lever = stroke_gradient(x1, p)
+        x2dot_est = lever * x3 + theta_hat @ phi2(x1, x2, p) + xe1_hat
+        xe1_rate = g.omega_o1**3 * (x1 - eso1[0])  # eq. (24), third line
+        # Computable part of alpha2dot, eq. (39): one forward-mode derivative of alpha2 along the
+        # direction (t, x1, x2, theta_hat, xe1hat) -> (1, x2, x2dot_est, theta_rate, xe1_rate).
+        _, alpha2dot_c = jax.jvp(self.alpha2, primals, (dref, x2, x2dot_est, theta_rate_pre, xe1_rate))
+
+        # Control law (40). g2 depends on s(x_v), i.e. on the sign of u; since theta4_hat g2 > 0,
+        # sign(u) is the sign of the numerator (D8).
+        g3v = g3(x1, x2, p)
+        g4v = g4(x1, x3, p)
+        numerator_a = theta_hat[4] * g3v + theta_hat[5] * g4v + alpha2dot_c - xe2_hat
+        numerator_s = -g.k3 * z3
+        g2v = g2(numerator_a + numerator_s >= 0.0, x1, x3, p)
+        theta4 = jnp.maximum(theta_hat[3], g.theta4_floor)  # theta_min_4 = 0 divides by zero (D12)
+        g2_used = jnp.maximum(g2v, g.g2_floor)
+        guarded = (theta_hat[3] < g.theta4_floor) | (g2v < g.g2_floor)
+        denominator = theta4 * g2_used
+        u_a = numerator_a / denominator
+        u_s = numerator_s / denominator
+        u = u_a + u_s
+
+        # Adaptation (21) with the full tau (42), then the observers with u held over the sample.
+        tau = self.tau(u, z2, z3, dalpha2_dx2, x1, x2, x3, eso1, eso2)
+        theta_next = projected_update(theta_hat, Gamma, tau, theta_min, theta_max, self.Ts)
+        f2 = lever * x3 + theta_hat @ phi2(x1, x2, p)
+        f3 = theta_hat @ phi3(u, x1, x2, x3, p)
+        new_state = ADRACState(
+            theta_hat=theta_next,
+            eso1=eso_step(state.d1, eso1, x1, f2),
+            eso2=eso_step(state.d2, eso2, x3, f3),
+            d1=state.d1,
+            d2=state.d2,
+            guard_count=state.guard_count + guarded.astype(jnp.int32),
+        )
+        log = {
+            "theta_hat": theta_hat,
+            "x1_hat": eso1[0],
+            "x2_hat": eso1[1],
+            "xe1_hat": xe1_hat,
+            "x3_hat": eso2[0],
+            "xe2_hat": xe2_hat,
+            "x3": x3,
+            "z1": z1,
+            "z2": z2,
+            "z3": z3,
+            "alpha2": alpha2,
+            "alpha2dot_c": alpha2dot_c,
+            "u_a": u_a,
+            "u_s": u_s,
+            "guarded": guarded,
+        }
+        return u, new_state, log
+
+
+def adrac(gains: ADRACGains, model: PlantParams, Ts: float) -> ADRAC:
+    """The ADRAC of Section 3 with the given gains."""
+    return ADRAC(gains, model, Ts)
+
+
+def adrc(gains: ADRACGains, model: PlantParams, Ts: float) -> ADRAC:
+    """ADRC baseline of Section 4: the ADRAC with ``Gamma = 0`` (no parameter adaptation)."""
+    return ADRAC(gains.replace(Gamma=(0.0,) * 6), model, Ts)
+
+
+def ac(gains: ADRACGains, model: PlantParams, Ts: float) -> ADRAC:
+    """AC baseline of Section 4: the ADRAC with ``omega_o1 = omega_o2 = 0`` (no disturbance compensation).
+
+    With zero bandwidth the observers receive no innovation: ``xe1hat`` and ``xe2hat`` stay at
+    their initial value 0, so eqs. (36) and (40) compensate no disturbance.
+    """
+    return ADRAC(gains.replace(omega_o1=0.0, omega_o2=0.0), model, Ts)

@@ -1,0 +1,105 @@
+"""The reduced (third-order) model of eqs. (7)-(11) and (17), on which the controller is built.
+
+States ``x1 = q``, ``x2 = qdot``, ``x3 = A1 P_L / J`` with ``P_L = P1 - A_c P2``, ``A_c = A2/A1``.
+With ``P1 + P2 = P_s`` (7) the chamber pressures follow from ``x3`` by eq. (8). The unknown
+parameters are ``theta = [m/J, B/J, A_f/J, beta_e k_t/J, beta_e/J, beta_e C_t/J]`` (17).
+
+These functions take the *model* parameters (what the controller knows of the arm: geometry,
+areas, volumes, pressures, J); the values of m, B, A_f, beta_e, k_t, C_t in them are not used,
+those enter only through theta.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from .params import PlantParams
+from .plant import chamber_volumes, friction_shape, regularised_sqrt, stroke_gradient
+
+__all__ = [
+    "theta_true",
+    "x3_from_pressures",
+    "pressures_from_x3",
+    "g1",
+    "g2",
+    "g3",
+    "g4",
+    "phi2",
+    "phi3",
+    "x2dot_model",
+    "x3dot_model",
+]
+
+
+def theta_true(p: PlantParams):
+    """The true parameter vector of eq. (17) for a plant parameter set."""
+    return jnp.stack(
+        [p.m / p.J, p.B / p.J, p.Af / p.J, p.beta_e * p.kt / p.J, p.beta_e / p.J, p.beta_e * p.Ct / p.J]
+    )
+
+
+def x3_from_pressures(P1, P2, p: PlantParams):
+    """``x3 = A1 P_L / J`` with ``P_L = P1 - (A2/A1) P2`` (definition above eq. 9)."""
+    return p.A1 * (P1 - p.A2 / p.A1 * P2) / p.J
+
+
+def pressures_from_x3(x3, p: PlantParams):
+    """Chamber pressures from x3 under ``P1 + P2 = P_s``, eq. (8)."""
+    Ac = p.A2 / p.A1
+    PL = p.J * x3 / p.A1
+    return (Ac * p.Ps + PL) / (1.0 + Ac), (p.Ps - PL) / (1.0 + Ac)
+
+
+def g1(x1, p: PlantParams):
+    """``g1(x1) = g L4 cos(x1 + beta0)``, eq. (10)."""
+    return p.g * p.L4 * jnp.cos(x1 + p.beta0)
+
+
+def g2(x_v_sign_positive, x1, x3, p: PlantParams):
+    """``g2 = A1 R1'/V1 + A2 R2'/V2``, eq. (11).
+
+    ``x_v_sign_positive`` is ``s(x_v)`` (a boolean). ``R1'`` and ``R2'`` are the square roots of
+    the pressure drops across the metering edges with the pressures of eq. (8); the paper prints
+    ``sqrt((P_s - J x3/A1)/(1 + A_c)) - P_r``, read here as ``sqrt(P2 - P_r)`` (docs D5). The
+    sign-preserving root keeps g2 finite if x3 leaves its physical range.
+    """
+    P1, P2 = pressures_from_x3(x3, p)
+    r1 = jnp.where(x_v_sign_positive, regularised_sqrt(p.Ps - P1, p.p_transition), regularised_sqrt(P1 - p.Pr, p.p_transition))
+    r2 = jnp.where(x_v_sign_positive, regularised_sqrt(P2 - p.Pr, p.p_transition), regularised_sqrt(p.Ps - P2, p.p_transition))
+    V1, V2 = chamber_volumes(x1, p)
+    return p.A1 * r1 / V1 + p.A2 * r2 / V2
+
+
+def g3(x1, x2, p: PlantParams):
+    """``g3 = dx_p/dx1 (A1^2/V1 + A2^2/V2) x2``, eq. (11)."""
+    V1, V2 = chamber_volumes(x1, p)
+    return stroke_gradient(x1, p) * (p.A1**2 / V1 + p.A2**2 / V2) * x2
+
+
+def g4(x1, x3, p: PlantParams):
+    """``g4 = (A1/V1 + A2/V2) ((A_c - 1) P_s + 2 J x3/A1) / (1 + A_c)``, eq. (11): the leakage term."""
+    Ac = p.A2 / p.A1
+    V1, V2 = chamber_volumes(x1, p)
+    return (p.A1 / V1 + p.A2 / V2) * ((Ac - 1.0) * p.Ps + 2.0 * p.J * x3 / p.A1) / (1.0 + Ac)
+
+
+def phi2(x1, x2, p: PlantParams):
+    """Regressor ``phi2 = [-g1(x1), -x2, -S_f(x2), 0, 0, 0]`` (below eq. 25)."""
+    z = jnp.zeros_like(x2)
+    return jnp.stack([-g1(x1, p), -x2, -friction_shape(x2, p), z, z, z])
+
+
+def phi3(u, x1, x2, x3, p: PlantParams):
+    """Regressor ``phi3 = [0, 0, 0, g2 u, -g3, -g4]`` (below eq. 25), with ``s(x_v)`` taken as ``u >= 0``."""
+    z = jnp.zeros_like(x2)
+    return jnp.stack([z, z, z, g2(u >= 0.0, x1, x3, p) * u, -g3(x1, x2, p), -g4(x1, x3, p)])
+
+
+def x2dot_model(theta, x1, x2, x3, p: PlantParams):
+    """The model part of eq. (17): ``dx_p/dx1 x3 + theta^T phi2`` (disturbance Delta_1 excluded)."""
+    return stroke_gradient(x1, p) * x3 + theta @ phi2(x1, x2, p)
+
+
+def x3dot_model(theta, u, x1, x2, x3, p: PlantParams):
+    """The model part of eq. (17): ``theta^T phi3`` (lumped disturbance excluded)."""
+    return theta @ phi3(u, x1, x2, x3, p)
