@@ -86,6 +86,9 @@ def _as_times(t: Any) -> np.ndarray:
     arr = np.atleast_1d(np.asarray(t, dtype=np.float64))
     if arr.ndim != 1:
         raise ConfigError("t", f"array of shape {arr.shape}", "a 1-D array of times in s")
+    if not np.all(np.isfinite(arr)):
+        # a NaN time would fall in no phase and silently read as zeros
+        raise ConfigError("t", "non-finite time", "finite times in s")
     return arr
 
 
@@ -187,8 +190,12 @@ class SmoothMove:
                 f"(the move covers {distance:.6g} rad, too short for a cruise phase; lower v_max_rad_s or t_accel_s)",
             )
         t_end = t0 + ta + (distance - ramps) / v + ta
-        dur = t_end if self.duration_s is None else _finite_number("duration_s", self.duration_s, positive=True, unit="s")
-        for name, value in (("q_start_rad", q0), ("q_end_rad", q1), ("v_max_rad_s", v), ("t_accel_s", ta), ("t_start_s", t0), ("duration_s", dur)):
+        if self.duration_s is None:
+            dur = t_end
+        else:
+            dur = _finite_number("duration_s", self.duration_s, positive=True, unit="s")
+        checked = {"q_start_rad": q0, "q_end_rad": q1, "v_max_rad_s": v, "t_accel_s": ta, "t_start_s": t0, "duration_s": dur}
+        for name, value in checked.items():  # store as floats (ints and numpy scalars are accepted)
             object.__setattr__(self, name, value)
 
     @property
@@ -207,6 +214,11 @@ class SmoothMove:
         a = self.t_start_s + self.t_accel_s
         b = a + self.t_cruise_s
         return (self.t_start_s, a, b, b + self.t_accel_s)
+
+    @property
+    def peak_velocity_rad_s(self) -> float:
+        """Peak |velocity| (rad/s): the cruise speed v_max."""
+        return self.v_max_rad_s
 
     @property
     def peak_acceleration_rad_s2(self) -> float:
@@ -358,8 +370,10 @@ class Sinusoid:
 
 
 def case2_reference() -> Sinusoid:
-    """The Case 2 reference of Section 4 (read off the paper's Figure 8): a slow 10-35 deg sinusoid.
+    """A stand-in for the Case 2 reference of Section 4: a slow 10-35 deg sinusoid.
 
+    The paper gives this signal only as a figure (no formula or numbers), so the parameters are
+    the project's choice, kept within the Case 1 bounds (|v| <= 2 deg/s, |a| <= 2 deg/s^2):
     centre 22.5 deg, amplitude 12.5 deg, period 40 s, 80 s run: peak |v| = 1.96 deg/s,
     peak |a| = 0.31 deg/s^2, velocity reversals at t = 20, 40, 60 s (each one drives the valve
     through its dead-zone). See ``docs/reference-trajectories.md``.
@@ -448,7 +462,7 @@ def check_limits(
             raise ConfigError(
                 field_name,
                 lim,
-                f"a limit the reference respects: its peak |{what}| is {peak * scale:.6g} {unit}/{per} "
+                f"a limit at or above the reference's peak: its peak |{what}| is {peak * scale:.6g} {unit}/{per} "
                 f"at t = {at:.6g} s, above the limit {limit_text}",
                 source,
             )
@@ -486,7 +500,7 @@ def _validate_samples(
         raise ConfigError(
             f"reference.t ({labels[i]})",
             float(t[i]),
-            f"a time after {float(t[i - 1])!r} s of the previous row ({labels[i - 1]}): times must be strictly increasing",
+            f"a time later than the previous row's t = {float(t[i - 1])!r} s ({labels[i - 1]}): times must be strictly increasing",
             source,
         )
     if max_gap_s is not None:
