@@ -97,6 +97,7 @@ class ADRACState(NamedTuple):
     eso2: jnp.ndarray  # (2,) [x3hat, xe2hat], eq. (25)
     d1: ESODiscretisation
     d2: ESODiscretisation
+    y_prev: jnp.ndarray  # (2,) x1 and x3 of the previous sample, for the observers' first-order hold
     guard_count: jnp.ndarray  # samples at which the division guard of eq. (40) acted
 
 
@@ -196,6 +197,7 @@ class ADRAC:
             eso2=jnp.stack([x3, 0.0]),
             d1=discretise(3, g.omega_o1, 1, self.Ts),
             d2=discretise(2, g.omega_o2, 0, self.Ts),
+            y_prev=jnp.stack([q, x3]),
             guard_count=jnp.zeros((), dtype=jnp.int32),
         )
 
@@ -257,10 +259,11 @@ class ADRAC:
         f3 = theta_hat @ phi3(u, x1, x2, x3, p)
         new_state = ADRACState(
             theta_hat=theta_next,
-            eso1=eso_step(state.d1, eso1, x1, f2),
-            eso2=eso_step(state.d2, eso2, x3, f3),
+            eso1=eso_step(state.d1, eso1, x1, state.y_prev[0], f2),
+            eso2=eso_step(state.d2, eso2, x3, state.y_prev[1], f3),
             d1=state.d1,
             d2=state.d2,
+            y_prev=jnp.stack([x1, x3]),
             guard_count=state.guard_count + guarded.astype(jnp.int32),
         )
         log = {

@@ -1,0 +1,239 @@
+"""The ``hydrolift`` command line (entry point :func:`main`).
+
+Commands::
+
+    hydrolift simulate --case {1,2} --controller {adrac,adrc,ac} --out DIR [options]
+    hydrolift reproduce [--out DIR] [--force] [--substeps N]
+
+Exit statuses: 0 ok; 2 configuration or usage error (one line on stderr); 3 a run faulted
+(its files are still written, with the fault as their status); 1 unexpected internal error
+(one line; set ``HYDROLIFT_DEBUG=1`` for the traceback); 130 interrupted. Results go to files
+and a summary to stdout; progress and errors go to stderr. This is the only module that prints.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+import threading
+import time
+import traceback
+from pathlib import Path
+
+import click
+
+from . import __version__
+from .errors import ConfigError, HydroliftError
+
+__all__ = ["cli", "main", "run", "EXIT_OK", "EXIT_INTERNAL", "EXIT_USAGE", "EXIT_FAULT", "EXIT_INTERRUPTED"]
+
+EXIT_OK = 0
+EXIT_INTERNAL = 1
+EXIT_USAGE = 2
+EXIT_FAULT = 3
+EXIT_INTERRUPTED = 130
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def _err(text: str) -> None:
+    click.echo(_one_line(text), err=True)
+
+
+class _Progress:
+    """Timestamped progress lines on stderr, with a heartbeat while a long step runs."""
+
+    def __init__(self, heartbeat_s: float = 15.0):
+        self.start = time.perf_counter()
+        self.last = self.start
+        self.heartbeat_s = heartbeat_s
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._thread = threading.Thread(target=self._beat, daemon=True)
+        self._thread.start()
+
+    def _stamp(self) -> str:
+        return f"[{time.perf_counter() - self.start:7.1f} s]"
+
+    def __call__(self, message: str) -> None:
+        with self._lock:
+            click.echo(f"{self._stamp()} {message}", err=True)
+            self.last = time.perf_counter()
+
+    def _beat(self) -> None:
+        while not self._stop.wait(1.0):
+            with self._lock:
+                if time.perf_counter() - self.last >= self.heartbeat_s:
+                    click.echo(f"{self._stamp()}       ... still working", err=True)
+                    self.last = time.perf_counter()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+
+
+@contextlib.contextmanager
+def _option(name: str):
+    """Attribute a ConfigError without a source to the command-line option ``name``."""
+    try:
+        yield
+    except ConfigError as err:
+        raise err.with_source(name) from None
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+@click.version_option(__version__, prog_name="hydrolift")
+def cli() -> None:
+    """Simulate the valve-controlled hydraulic lifting arm of Yang, Zhou & Deng (Electronics 2022,
+    11, 1788) under ADRAC, ADRC or AC, and reproduce the paper's simulation study.
+
+    Exit statuses: 0 ok, 2 configuration or usage error, 3 a run faulted (files still written),
+    1 internal error. See docs/outputs.md for the files written.
+    """
+
+
+@cli.command("simulate")
+@click.option("--case", "case", type=click.Choice(["1", "2"]), required=True,
+              help="Case of Section 4: 1 (0-45 deg lift, 40 s) or 2 (10-35 deg sinusoid, 80 s). Names the output.")
+@click.option("--controller", type=click.Choice(["adrac", "adrc", "ac"]), required=True,
+              help="ADRAC, or a baseline: ADRC (Gamma = 0) or AC (omega_o1 = omega_o2 = 0).")
+@click.option("--params", "params", default="paper", show_default=True, metavar="FILE|NAME",
+              help="Plant set: a TOML file or a shipped set (paper, paper_table1_literal).")
+@click.option("--gains", default="adrac_paper", show_default=True, metavar="FILE|NAME",
+              help="ADRAC gain set: a TOML file or a shipped set.")
+@click.option("--reference", "reference", default=None, metavar="CSV",
+              help="Reference CSV (t_s, q_deg or q_rad) replacing the case's reference.")
+@click.option("--angle-unit", type=click.Choice(["rad", "deg"]), default=None,
+              help="Angle unit of the --reference CSV (overrides its header).")
+@click.option("--duration", type=float, default=None, metavar="S",
+              help="Run length in s (default: the reference's); past its end the reference holds its last value.")
+@click.option("--substeps", type=int, default=4, show_default=True, help="RK4 steps per 0.5 ms sample.")
+@click.option("--out", "out", required=True, metavar="DIR", help="Folder for timeseries.csv and metrics.json.")
+@click.option("--force", is_flag=True, help="Overwrite results already in DIR.")
+@click.pass_context
+def simulate_command(ctx, case, controller, params, gains, reference, angle_unit, duration, substeps, out, force):
+    """Simulate one run and write DIR/timeseries.csv and DIR/metrics.json."""
+    from .config import load_gains, load_plant_set
+    from .reference import SplineReference
+    from .reproduce import PAPER_TS_S, RUN_FILES, RunSpec, case_reference, check_output_folder, check_run_feasible, \
+        simulate_run, write_run
+
+    if angle_unit is not None and reference is None:
+        raise click.UsageError("--angle-unit applies to a --reference CSV only", ctx)
+    with _option("--params"):
+        ps = load_plant_set(params)
+    with _option("--gains"):
+        gs = load_gains(gains)
+    with _option("--reference"):
+        ref = SplineReference.from_csv(reference, angle_unit=angle_unit) if reference is not None else case_reference(case)
+    spec = RunSpec(f"case{case}", controller, ps, gs, ref, ref.duration_s if duration is None else duration,
+                   PAPER_TS_S, substeps, params, gains)
+    check_run_feasible(spec)  # before anything is simulated
+    folder = check_output_folder(out, RUN_FILES, force)
+    progress = _Progress()
+    try:
+        progress(f"simulating {spec.case}/{controller}: {spec.n_samples * spec.Ts:g} s, {spec.n_samples} samples "
+                 f"(the first run in a process includes compilation)")
+        result = simulate_run(spec)
+        progress(f"simulated in {result.elapsed_s:.1f} s; writing {folder}")
+        files = write_run(result, folder)
+    finally:
+        progress.close()
+    m = result.metrics
+    click.echo(f"{spec.case}/{controller}: status {m['status']}, {m['duration_s']:g} s ({m['n_rows']} samples)")
+    if m["status"] == "ok":
+        click.echo(f"  max|e| {m['max_abs_error_deg']:.6g} deg, mean|e| {m['mean_abs_error_deg']:.6g} deg, "
+                   f"RMS e {m['rms_error_deg']:.6g} deg, final max|e| {m['final_max_abs_error_deg']:.6g} deg, "
+                   f"final RMS e {m['final_rms_error_deg']:.6g} deg, max|u| {m['max_abs_u_V']:.6g} V")
+    for f in files:
+        click.echo(f"  wrote {f}")
+    if m["status"] != "ok":
+        _err(f"hydrolift simulate: fault: {spec.case}/{controller}: {m['status']} at t = {m['fault_time_s']:.6g} s "
+             f"(files written with status {m['status']!r})")
+        ctx.exit(EXIT_FAULT)
+    return EXIT_OK
+
+
+@cli.command("reproduce")
+@click.option("--out", "out", default="out/reproduce", show_default=True, metavar="DIR", help="Output folder.")
+@click.option("--force", is_flag=True, help="Overwrite results already in DIR.")
+@click.option("--substeps", type=int, default=4, show_default=True, help="RK4 steps per 0.5 ms sample.")
+@click.option("--duration-scale", type=float, default=1.0, hidden=True,
+              help="For tests: scale both cases' durations by this factor in (0, 1].")
+@click.pass_context
+def reproduce_command(ctx, out, force, substeps, duration_scale):
+    """Reproduce Section 4: both cases x ADRAC, ADRC, AC (two batched calls), then the
+    per-run files, metrics.csv, the figures (PNG, PDF), the claims check and report.md.
+
+    Prints the metrics table and the claims' verdicts.
+    """
+    from .reproduce import format_claims_table, format_metrics_table, reproduce
+
+    progress = _Progress()
+    try:
+        rep = reproduce(out, force=force, substeps=substeps, duration_scale=duration_scale, progress=progress)
+    finally:
+        progress.close()
+    click.echo("")
+    click.echo("Metrics (error e = q - q_ref; final = last 25 % of the run):")
+    click.echo(format_metrics_table(rep.metrics_rows()))
+    click.echo("Claims of the paper:")
+    click.echo(format_claims_table(rep.claims))
+    failed = sum(c["verdict"] == "FAILED" for c in rep.claims)
+    confirmed = sum(c["verdict"] == "CONFIRMED" for c in rep.claims)
+    click.echo(f"{confirmed} confirmed, {failed} FAILED, {len(rep.claims) - confirmed - failed} undetermined.")
+    click.echo("Timings: " + ", ".join(f"{k.replace('_', ' ')} {v:.1f} s" for k, v in rep.timings_s.items()))
+    click.echo(f"Report: {Path(rep.out_dir) / 'report.md'}")
+    if rep.faults:
+        for case, c, name, t in rep.faults:
+            _err(f"hydrolift reproduce: fault: {case}/{c}: {name} at t = {t:.6g} s (files written with status {name!r})")
+        ctx.exit(EXIT_FAULT)
+    return EXIT_OK
+
+
+def run(argv: list[str] | None = None) -> int:
+    """Run the command line on ``argv`` (default ``sys.argv[1:]``) and return the exit status.
+
+    Every error becomes one line on stderr: a usage or configuration error gives 2, an
+    unexpected one 1 (the traceback only with ``HYDROLIFT_DEBUG=1``).
+    """
+    args = sys.argv[1:] if argv is None else list(argv)
+    try:
+        rv = cli.main(args=args, prog_name="hydrolift", standalone_mode=False)
+    except click.exceptions.NoArgsIsHelpError as err:
+        click.echo(err.ctx.get_help() if err.ctx else "")
+        return EXIT_OK
+    except click.exceptions.Exit as err:  # pragma: no cover - click returns these itself
+        return err.exit_code
+    except click.ClickException as err:
+        where = err.ctx.command_path if getattr(err, "ctx", None) is not None else "hydrolift"
+        hint = f" (see '{where} --help')" if isinstance(err, click.UsageError) else ""
+        _err(f"{where}: error: {err.format_message()}{hint}")
+        return EXIT_USAGE
+    except ConfigError as err:
+        _err(f"hydrolift: error: {err}")
+        return EXIT_USAGE
+    except (KeyboardInterrupt, click.exceptions.Abort):
+        _err("hydrolift: interrupted (files already written are complete; none is half-written)")
+        return EXIT_INTERRUPTED
+    except Exception as err:  # noqa: BLE001 - the one place that turns any failure into an exit status
+        if os.environ.get("HYDROLIFT_DEBUG"):
+            traceback.print_exc()
+        kind = "error" if isinstance(err, HydroliftError) else "internal error"
+        _err(f"hydrolift: {kind}: {type(err).__name__}: {err} (set HYDROLIFT_DEBUG=1 for the traceback)")
+        return EXIT_INTERNAL
+    if isinstance(rv, int):
+        return rv
+    return EXIT_OK
+
+
+def main() -> None:
+    """Console entry point: ``sys.exit(run())``."""
+    sys.exit(run())
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,367 @@
+"""Reading and writing hydrolift's result files (the output contract of docs/outputs.md).
+
+Every writer goes through :func:`atomic_writer`: the text goes to a temporary file in the
+destination folder, which is flushed, synced and then moved over the final name with
+:func:`os.replace`. An interrupted run (an exception, Ctrl-C, a killed process) therefore never
+leaves a half-written file under a final name: the previous file, if any, stays intact.
+
+Floats are written at full float64 precision with :func:`repr` (the shortest text that reads
+back to the same number), in CSV and JSON alike. JSON has no NaN or infinity: they are
+written as ``null``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, Iterable, Iterator, Mapping, Sequence
+
+import numpy as np
+
+from .errors import ConfigError
+
+__all__ = [
+    "TIMESERIES_COLUMNS",
+    "atomic_writer",
+    "write_text",
+    "timeseries_columns",
+    "write_timeseries_csv",
+    "read_timeseries_csv",
+    "to_jsonable",
+    "metrics_to_json",
+    "write_json",
+    "read_json",
+    "write_metrics_csv",
+    "read_metrics_csv",
+    "format_float",
+]
+
+TIMESERIES_COLUMNS: tuple[str, ...] = (
+    "t",
+    "q_ref", "dq_ref", "ddq_ref", "dddq_ref",
+    "q", "dq", "P1", "P2",
+    "u", "x_v",
+    "theta_hat_1", "theta_hat_2", "theta_hat_3", "theta_hat_4", "theta_hat_5", "theta_hat_6",
+    "x1_hat", "x2_hat", "xe1_hat", "x3_hat", "xe2_hat",
+)
+"""The columns of ``timeseries.csv``, in order (SI units: s, rad, rad/s, ..., Pa, V)."""
+
+
+# ------------------------------------------------------------------------------------------------
+# atomic files
+# ------------------------------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def atomic_writer(path: str | os.PathLike, mode: str = "w", *, newline: str | None = None) -> Iterator[Any]:
+    """Open a temporary file next to ``path``; on success move it over ``path`` atomically.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The final file name. Its folder is created if needed.
+    mode : {"w", "wb"}
+        Text (UTF-8) or binary.
+    newline : str, optional
+        Passed to :func:`open` in text mode (``""`` for the :mod:`csv` module).
+
+    Yields
+    ------
+    file object
+        The temporary file. If the ``with`` block raises, the temporary file is removed and
+        ``path`` is left untouched.
+    """
+    if mode not in ("w", "wb"):
+        raise ValueError(f"mode must be 'w' or 'wb', not {mode!r}")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        if mode == "w":
+            f = os.fdopen(fd, "w", encoding="utf-8", newline=newline)
+        else:
+            f = os.fdopen(fd, "wb")
+        with f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def write_text(path: str | os.PathLike, text: str) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` atomically; returns the path."""
+    with atomic_writer(path, "w", newline="") as f:
+        f.write(text)
+    return Path(path)
+
+
+def format_float(value: float) -> str:
+    """Full-precision text of a float: ``repr`` (reads back to the same float64), ``nan``, ``inf``."""
+    return repr(float(value))
+
+
+# ------------------------------------------------------------------------------------------------
+# time series
+# ------------------------------------------------------------------------------------------------
+
+
+def timeseries_columns(trajectory) -> dict[str, np.ndarray]:
+    """The ``timeseries.csv`` columns of a single-run :class:`~hydrolift.simulate.Trajectory`.
+
+    Row k holds t = k Ts, the reference and the measured state at t, the input u held over
+    [t, t + Ts), its spool opening x_v, and the estimates the controller used to compute u.
+
+    Parameters
+    ----------
+    trajectory : Trajectory
+        One run (not a batch: use ``.select(i)`` first) of an ADRAC-family controller.
+
+    Returns
+    -------
+    dict of str to numpy.ndarray
+        One float64 array of length N per name of :data:`TIMESERIES_COLUMNS`, in that order.
+    """
+    t = np.asarray(trajectory.t, dtype=np.float64)
+    if t.ndim != 1:
+        raise ValueError(f"a single run is needed (t has shape {t.shape}); select one run of a batch first")
+    ref = np.asarray(trajectory.reference, dtype=np.float64)
+    x = np.asarray(trajectory.x, dtype=np.float64)
+    log = trajectory.log
+    missing = [k for k in ("theta_hat", "x1_hat", "x2_hat", "xe1_hat", "x3_hat", "xe2_hat") if k not in log]
+    if missing:
+        raise ValueError(f"the trajectory's controller log lacks {', '.join(missing)} (not an ADRAC-family controller)")
+    theta = np.asarray(log["theta_hat"], dtype=np.float64)
+    cols = {
+        "t": t,
+        "q_ref": ref[:, 0], "dq_ref": ref[:, 1], "ddq_ref": ref[:, 2], "dddq_ref": ref[:, 3],
+        "q": x[:, 0], "dq": x[:, 1], "P1": x[:, 2], "P2": x[:, 3],
+        "u": np.asarray(trajectory.u, dtype=np.float64),
+        "x_v": np.asarray(trajectory.x_v, dtype=np.float64),
+    }
+    for i in range(6):
+        cols[f"theta_hat_{i + 1}"] = theta[:, i]
+    for k in ("x1_hat", "x2_hat", "xe1_hat", "x3_hat", "xe2_hat"):
+        cols[k] = np.asarray(log[k], dtype=np.float64)
+    assert tuple(cols) == TIMESERIES_COLUMNS
+    return cols
+
+
+def _column_table(columns: Mapping[str, Any], names: Sequence[str]) -> np.ndarray:
+    arrays = []
+    n = None
+    for name in names:
+        if name not in columns:
+            raise ValueError(f"column {name!r} is missing")
+        a = np.asarray(columns[name], dtype=np.float64)
+        if a.ndim != 1:
+            raise ValueError(f"column {name!r} must be 1-D, not of shape {a.shape}")
+        if n is None:
+            n = a.size
+        elif a.size != n:
+            raise ValueError(f"column {name!r} has {a.size} rows, the others {n}")
+        arrays.append(a)
+    return np.column_stack(arrays) if arrays else np.zeros((0, 0))
+
+
+def write_timeseries_csv(path: str | os.PathLike, data, *, columns: Sequence[str] = TIMESERIES_COLUMNS) -> Path:
+    """Write a run's time series as CSV, every value at full float64 precision, atomically.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The destination (``.../timeseries.csv``).
+    data : Trajectory or mapping of str to array
+        A single-run trajectory (converted by :func:`timeseries_columns`) or a column mapping
+        holding at least ``columns``.
+    columns : sequence of str
+        The columns to write, in order (default: the output contract's).
+
+    Returns
+    -------
+    pathlib.Path
+        ``path``.
+    """
+    cols = data if isinstance(data, Mapping) else timeseries_columns(data)
+    table = _column_table(cols, columns)
+    with atomic_writer(path, "w", newline="") as f:
+        f.write(",".join(columns) + "\n")
+        buf = []
+        for row in table.tolist():  # Python floats: repr is the shortest round-trip text
+            buf.append(",".join(map(repr, row)))
+            if len(buf) >= 4096:
+                f.write("\n".join(buf) + "\n")
+                buf.clear()
+        if buf:
+            f.write("\n".join(buf) + "\n")
+    return Path(path)
+
+
+def read_timeseries_csv(path: str | os.PathLike, *, expected: Sequence[str] | None = TIMESERIES_COLUMNS) -> dict[str, np.ndarray]:
+    """Read a ``timeseries.csv`` back into a dict of float64 columns.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file.
+    expected : sequence of str or None
+        The header the file must have (default: the output contract's); None accepts any.
+
+    Returns
+    -------
+    dict of str to numpy.ndarray
+        ``{column name: values}`` in file order; each value reads back to the float written.
+
+    Raises
+    ------
+    ConfigError
+        If the file cannot be read, the header differs from ``expected``, or a cell is not a number.
+    """
+    source = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as err:
+        raise ConfigError("file", source, f"a readable time-series CSV file ({err.strerror or err})") from None
+    lines = text.splitlines()
+    if not lines:
+        raise ConfigError("header", "empty file", "a header row and data rows", source)
+    header = lines[0].split(",")
+    if expected is not None and tuple(header) != tuple(expected):
+        raise ConfigError("header", lines[0], "the columns " + ",".join(expected), source)
+    rows = [ln for ln in lines[1:] if ln]
+    table = np.empty((len(rows), len(header)))
+    for i, line in enumerate(rows):
+        cells = line.split(",")
+        if len(cells) != len(header):
+            raise ConfigError(f"row (line {i + 2})", line[:80], f"{len(header)} comma-separated numbers", source)
+        try:
+            table[i] = [float(c) for c in cells]
+        except ValueError:
+            bad = next(c for c in cells if not _parses(c))
+            raise ConfigError(f"cell (line {i + 2})", bad, "a number", source) from None
+    return {name: table[:, j].copy() for j, name in enumerate(header)}
+
+
+def _parses(cell: str) -> bool:
+    try:
+        float(cell)
+    except ValueError:
+        return False
+    return True
+
+
+# ------------------------------------------------------------------------------------------------
+# JSON
+# ------------------------------------------------------------------------------------------------
+
+
+def to_jsonable(obj: Any) -> Any:
+    """``obj`` with NumPy / JAX values turned into Python ones and NaN, +-inf into None.
+
+    Mappings become dicts (keys as str), sequences and arrays become lists, dataclass-like
+    values must be converted by the caller. Floats stay floats (full precision).
+    """
+    if obj is None or isinstance(obj, (bool, str)):
+        return obj
+    if isinstance(obj, (np.bool_,)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        x = float(obj)
+        return x if math.isfinite(x) else None
+    if isinstance(obj, Mapping):
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (os.PathLike,)):
+        return os.fspath(obj)
+    if hasattr(obj, "__array__") or isinstance(obj, (list, tuple)):
+        arr = np.asarray(obj)
+        if arr.ndim == 0:
+            return to_jsonable(arr.item())
+        if arr.dtype == object or isinstance(obj, (list, tuple)):
+            return [to_jsonable(v) for v in obj]
+        return [to_jsonable(v) for v in arr.tolist()]
+    raise TypeError(f"cannot write a {type(obj).__name__} to JSON")
+
+
+def metrics_to_json(metrics: Mapping[str, Any]) -> str:
+    """The JSON text of a metrics record: strict JSON (no NaN), floats at full precision.
+
+    Parameters
+    ----------
+    metrics : mapping
+        A record as built by :func:`hydrolift.reproduce.run_metrics` (or any JSON-like data).
+
+    Returns
+    -------
+    str
+        Indented JSON ending with a newline; NaN and infinities are ``null``.
+    """
+    return json.dumps(to_jsonable(metrics), indent=2, allow_nan=False) + "\n"
+
+
+def write_json(path: str | os.PathLike, data: Mapping[str, Any]) -> Path:
+    """Write ``data`` as strict JSON (see :func:`metrics_to_json`) to ``path`` atomically."""
+    text = metrics_to_json(data)
+    return write_text(path, text)
+
+
+def read_json(path: str | os.PathLike) -> Any:
+    """Read a JSON file written by :func:`write_json`."""
+    source = str(path)
+    try:
+        return json.loads(Path(path).read_text(encoding="utf-8"))
+    except OSError as err:
+        raise ConfigError("file", source, f"a readable JSON file ({err.strerror or err})") from None
+    except json.JSONDecodeError as err:
+        raise ConfigError("JSON syntax", str(err), "a valid JSON document", source) from None
+
+
+# ------------------------------------------------------------------------------------------------
+# metrics table
+# ------------------------------------------------------------------------------------------------
+
+
+def _cell(value: Any) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, (bool, np.bool_)):
+        return "true" if value else "false"
+    if isinstance(value, (float, np.floating)):
+        return repr(float(value)) if math.isfinite(float(value)) else ""
+    return str(value)
+
+
+def write_metrics_csv(path: str | os.PathLike, rows: Iterable[Mapping[str, Any]], columns: Sequence[str]) -> Path:
+    """Write one row per run of scalar metrics as CSV, atomically.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The destination (``DIR/metrics.csv``).
+    rows : iterable of mapping
+        One mapping per run; missing keys and None, NaN give an empty cell; booleans are
+        ``true``/``false``; floats are written at full precision.
+    columns : sequence of str
+        The header, in order.
+    """
+    with atomic_writer(path, "w", newline="") as f:
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(columns)
+        for row in rows:
+            w.writerow([_cell(row.get(c)) for c in columns])
+    return Path(path)
+
+
+def read_metrics_csv(path: str | os.PathLike) -> list[dict[str, str]]:
+    """Read ``metrics.csv`` as a list of ``{column: text}`` rows."""
+    with open(path, encoding="utf-8", newline="") as f:
+        return list(csv.DictReader(f))

@@ -1,0 +1,277 @@
+"""Figures of a reproduction, as the paper's Figures 3-14 (six per case).
+
+Plotting only reads results: each function takes the time-series columns of the runs (as
+written to ``timeseries.csv``, plus ``xe1_true`` and ``xe2_true``) and their metrics records
+(as in ``metrics.json``), and writes PNG and PDF files. matplotlib is imported only when a
+figure is drawn, through its object-oriented API on the Agg canvas (no pyplot, no global
+backend state). Files are written atomically (:func:`hydrolift.io.atomic_writer`).
+
+Angles are in degrees; every axis names its unit. A run that faulted is drawn only up to its
+fault time, which a vertical line marks and the legend names.
+
+The six figures of a case (``FIGURES``):
+
+(a) tracking: reference and actual angle, and the ADRAC error below (paper Figures 3, 9);
+(b) the tracking errors of ADRAC, ADRC and AC on one plot (Figures 4, 10);
+(c) theta_hat_1..3 of the ADRAC against the true values, one subplot each (Figures 5, 11);
+(d) theta_hat_4..6 likewise (Figures 6, 12);
+(e) the ESO disturbance estimates xe1_hat, xe2_hat against the true lumped disturbances of
+    the reduced model (Figures 7, 13);
+(f) the ADRAC control input u with the valve dead-zone band (Figures 8, 14).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from .io import atomic_writer
+
+__all__ = ["FIGURES", "FORMATS", "figure_basename", "plot_case", "envelope"]
+
+FIGURES: tuple[tuple[str, str, str], ...] = (
+    ("a", "tracking", "Tracking performance of the ADRAC"),
+    ("b", "errors", "Tracking errors of the three controllers"),
+    ("c", "theta_1_3", "Parameter estimates theta_1-theta_3 of the ADRAC"),
+    ("d", "theta_4_6", "Parameter estimates theta_4-theta_6 of the ADRAC"),
+    ("e", "disturbances", "Disturbance estimates of the ADRAC"),
+    ("f", "input", "Control input of the ADRAC"),
+)
+"""``(key, name, title)`` of the six figures of a case."""
+
+FORMATS = ("png", "pdf")
+
+_LABELS = {"adrac": "ADRAC", "adrc": "ADRC", "ac": "AC"}
+_COLOURS = {"adrac": "#1f77b4", "adrc": "#ff7f0e", "ac": "#2ca02c"}
+_STYLES = {"adrac": "-", "adrc": "--", "ac": ":"}
+
+# theta of eq. (17), with SI units worked out from Table 1's units
+_THETA = (
+    (r"m/J", r"1/m$^2$"),
+    (r"B/J", r"1/s"),
+    (r"A_f/J", r"1/s$^2$"),
+    (r"\beta_e k_t/J", r"$\sqrt{\mathrm{N}}$/(kg s V)"),
+    (r"\beta_e/J", r"1/(m$^3$ s$^2$)"),
+    (r"\beta_e C_t/J", r"m/(kg s)"),
+)
+
+_MAX_POINTS = 4000  # per line: a min/max envelope keeps every spike, the files stay small
+
+
+def figure_basename(case: str, key: str) -> str:
+    """File name (without extension) of figure ``key`` of ``case``: ``case1_a_tracking``."""
+    name = {k: n for k, n, _ in FIGURES}[key]
+    return f"{case}_{key}_{name}"
+
+
+def envelope(t: np.ndarray, y: np.ndarray, max_points: int = _MAX_POINTS) -> tuple[np.ndarray, np.ndarray]:
+    """Decimate ``(t, y)`` to at most ~``max_points`` points keeping each bin's min and max.
+
+    Parameters
+    ----------
+    t, y : numpy.ndarray
+        Samples (1-D, same length).
+    max_points : int
+        Upper bound on the number of points returned (two per bin).
+
+    Returns
+    -------
+    (numpy.ndarray, numpy.ndarray)
+        The kept samples in time order; the original arrays if they are short enough.
+    """
+    n = len(t)
+    if n <= max_points:
+        return t, y
+    bins = max(1, max_points // 2)
+    size = int(math.ceil(n / bins))
+    pad = bins * size - n
+    yy = np.concatenate([y, np.full(pad, np.nan)]).reshape(bins, size)
+    ok = ~np.all(np.isnan(yy), axis=1)
+    filled_lo = np.where(np.isnan(yy), np.inf, yy)
+    filled_hi = np.where(np.isnan(yy), -np.inf, yy)
+    base = np.arange(bins) * size
+    i_lo = base + np.argmin(filled_lo, axis=1)
+    i_hi = base + np.argmax(filled_hi, axis=1)
+    idx = np.sort(np.unique(np.concatenate([i_lo[ok], i_hi[ok]])))
+    idx = idx[idx < n]
+    return t[idx], y[idx]
+
+
+def _visible(series: Mapping[str, np.ndarray], meta: Mapping[str, Any]) -> np.ndarray:
+    """Rows to draw: those before the fault (all if none)."""
+    t = np.asarray(series["t"])
+    ft = meta.get("fault_time_s")
+    return np.ones(t.shape, bool) if ft is None else t < ft
+
+
+def _line(ax, series, meta, values, **kw):
+    m = _visible(series, meta)
+    tt, yy = envelope(np.asarray(series["t"])[m], np.asarray(values)[m])
+    ax.plot(tt, yy, **kw)
+
+
+def _mark_fault(axes, name: str, meta: Mapping[str, Any]) -> None:
+    ft = meta.get("fault_time_s")
+    if ft is None:
+        return
+    for ax in axes:
+        ax.axvline(ft, color="red", lw=1.2, ls="-.",
+                   label=f"{_LABELS.get(name, name)} fault: {meta.get('status')} at t = {ft:.4g} s")
+
+
+def _new_figure(n_rows: int, height: float):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(7.0, height), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(n_rows, 1, sharex=True, squeeze=False)[:, 0]
+    for ax in axes:
+        ax.grid(True, lw=0.4, alpha=0.6)
+        ax.tick_params(labelsize=9)
+    axes[-1].set_xlabel("time t (s)", fontsize=10)
+    return fig, list(axes)
+
+
+def _finish(fig, axes, duration: float) -> None:
+    for ax in axes:
+        ax.set_xlim(0.0, duration)
+        handles, labels = ax.get_legend_handles_labels()
+        if handles:
+            ax.legend(fontsize=8, loc="best", framealpha=0.85)
+
+
+def _save(fig, out_dir: Path, base: str, formats: Sequence[str]) -> list[Path]:
+    paths = []
+    for fmt in formats:
+        path = out_dir / f"{base}.{fmt}"
+        with atomic_writer(path, "wb") as f:
+            fig.savefig(f, format=fmt, dpi=150 if fmt == "png" else None)
+        paths.append(path)
+    return paths
+
+
+def _deg(x) -> np.ndarray:
+    return np.degrees(np.asarray(x, dtype=np.float64))
+
+
+def _title(case: str, title: str, number: int | None) -> str:
+    return f"{case}: {title}" + (f" (cf. paper Figure {number})" if number else "")
+
+
+def plot_case(
+    case: str,
+    series: Mapping[str, Mapping[str, np.ndarray]],
+    metrics: Mapping[str, Mapping[str, Any]],
+    out_dir: str | os.PathLike,
+    *,
+    paper_figures: Sequence[int] | None = None,
+    formats: Sequence[str] = FORMATS,
+) -> list[Path]:
+    """Draw the six figures of one case and write them as PNG and PDF.
+
+    Parameters
+    ----------
+    case : str
+        ``"case1"`` or ``"case2"`` (names the files and titles).
+    series : mapping
+        ``{controller: columns}``: the ``timeseries.csv`` columns of each run, plus
+        ``xe1_true`` and ``xe2_true`` for the ADRAC run.
+    metrics : mapping
+        ``{controller: metrics record}``; ``status``, ``fault_time_s``, ``theta_true`` and
+        ``params.valve`` are read.
+    out_dir : path
+        The figures folder (created if needed).
+    paper_figures : sequence of int, optional
+        The paper's figure numbers of (a)-(f), shown in the titles.
+    formats : sequence of str
+        File formats.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The files written.
+    """
+    out_dir = Path(out_dir)
+    numbers = list(paper_figures) if paper_figures else [None] * len(FIGURES)
+    main = "adrac" if "adrac" in series else next(iter(series))
+    s, m = series[main], metrics[main]
+    t = np.asarray(s["t"])
+    duration = float(t[-1] + (t[1] - t[0] if len(t) > 1 else 0.0))
+    label = _LABELS.get(main, main)
+    order = [c for c in ("adrac", "adrc", "ac") if c in series] + [c for c in series if c not in _LABELS]
+    written: list[Path] = []
+
+    # (a) tracking
+    fig, (ax1, ax2) = _new_figure(2, 5.2)
+    _line(ax1, s, m, _deg(s["q_ref"]), color="k", ls="--", lw=1.2, label="reference $q_d$")
+    _line(ax1, s, m, _deg(s["q"]), color=_COLOURS.get(main), lw=1.0, label=f"actual $q$ ({label})")
+    ax1.set_ylabel("angle (deg)", fontsize=10)
+    _line(ax2, s, m, _deg(np.asarray(s["q"]) - np.asarray(s["q_ref"])), color=_COLOURS.get(main), lw=0.8,
+          label=f"tracking error $q - q_d$ ({label})")
+    ax2.set_ylabel("error (deg)", fontsize=10)
+    _mark_fault([ax1, ax2], main, m)
+    fig.suptitle(_title(case, FIGURES[0][2], numbers[0]), fontsize=11)
+    _finish(fig, [ax1, ax2], duration)
+    written += _save(fig, out_dir, figure_basename(case, "a"), formats)
+
+    # (b) errors of the three controllers
+    fig, (ax,) = _new_figure(1, 4.0)
+    for c in order:
+        sc, mc = series[c], metrics[c]
+        _line(ax, sc, mc, _deg(np.asarray(sc["q"]) - np.asarray(sc["q_ref"])), color=_COLOURS.get(c),
+              ls=_STYLES.get(c, "-"), lw=0.9, label=_LABELS.get(c, c))
+        _mark_fault([ax], c, mc)
+    ax.set_ylabel("tracking error $q - q_d$ (deg)", fontsize=10)
+    fig.suptitle(_title(case, FIGURES[1][2], numbers[1]), fontsize=11)
+    _finish(fig, [ax], duration)
+    written += _save(fig, out_dir, figure_basename(case, "b"), formats)
+
+    # (c), (d) parameter estimates
+    true = m.get("theta_true") or [None] * 6
+    for fig_i, (key, idx) in enumerate((("c", range(0, 3)), ("d", range(3, 6))), start=2):
+        fig, axes = _new_figure(3, 6.4)
+        for ax, i in zip(axes, idx):
+            sym, unit = _THETA[i]
+            _line(ax, s, m, s[f"theta_hat_{i + 1}"], color=_COLOURS.get(main), lw=1.0,
+                  label=rf"estimate $\hat\theta_{i + 1}$ ({label})")
+            if true[i] is not None:
+                ax.axhline(true[i], color="k", ls="--", lw=1.0, label=rf"true $\theta_{i + 1} = {sym}$ = {true[i]:.4g}")
+            ax.set_ylabel(rf"$\theta_{i + 1}$ ({unit})", fontsize=10)
+            ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4), useMathText=True)
+        _mark_fault(axes, main, m)
+        fig.suptitle(_title(case, FIGURES[fig_i][2], numbers[fig_i]), fontsize=11)
+        _finish(fig, axes, duration)
+        written += _save(fig, out_dir, figure_basename(case, key), formats)
+
+    # (e) disturbance estimates
+    fig, (ax1, ax2) = _new_figure(2, 5.2)
+    for ax, hat, truth, name, unit in ((ax1, "xe1_hat", "xe1_true", r"x_{e1}", r"rad/s$^2$"),
+                                       (ax2, "xe2_hat", "xe2_true", r"x_{e2}", r"1/(m s$^3$)")):
+        if truth in s:
+            _line(ax, s, m, s[truth], color="k", ls="--", lw=1.0, label=rf"true lumped disturbance ${name}$")
+        _line(ax, s, m, s[hat], color=_COLOURS.get(main), lw=0.9, label=rf"ESO estimate $\hat{{{name}}}$ ({label})")
+        ax.set_ylabel(rf"${name}$ ({unit})", fontsize=10)
+        ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4), useMathText=True)
+    _mark_fault([ax1, ax2], main, m)
+    fig.suptitle(_title(case, FIGURES[4][2], numbers[4]), fontsize=11)
+    _finish(fig, [ax1, ax2], duration)
+    written += _save(fig, out_dir, figure_basename(case, "e"), formats)
+
+    # (f) control input
+    fig, (ax,) = _new_figure(1, 4.0)
+    valve = (m.get("params") or {}).get("valve") or {}
+    if "b_r" in valve and "b_l" in valve:
+        ax.axhspan(-float(valve["b_l"]), float(valve["b_r"]), color="0.85", zorder=0,
+                   label=f"valve dead-zone ({-float(valve['b_l']):g} V, {float(valve['b_r']):g} V)")
+    _line(ax, s, m, s["u"], color=_COLOURS.get(main), lw=0.8, label=f"control input $u$ ({label})")
+    ax.set_ylabel("control input u (V)", fontsize=10)
+    _mark_fault([ax], main, m)
+    fig.suptitle(_title(case, FIGURES[5][2], numbers[5]), fontsize=11)
+    _finish(fig, [ax], duration)
+    written += _save(fig, out_dir, figure_basename(case, "f"), formats)
+    return written

@@ -1,0 +1,153 @@
+"""The ADRAC controller: projection (20)-(23), the AD derivative of (39), the three controllers
+as one parameterised function, and the closed loop on Case 1."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import hydrolift as hl
+from hydrolift.controllers import projected_update, projection
+from hydrolift.params import stack
+from hydrolift.reference import case1_reference
+
+PS = hl.load_plant_set("paper")
+GAINS = hl.load_gains("adrac_paper")
+TS = 5.0e-4
+LO = np.asarray(GAINS.theta_min)
+HI = np.asarray(GAINS.theta_max)
+GAMMA = np.asarray(GAINS.Gamma)
+
+_unit = st.floats(0.0, 1.0)
+_tau = st.floats(-1e12, 1e12, allow_nan=False)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(_unit, min_size=6, max_size=6), st.lists(_unit, min_size=6, max_size=6),
+       st.lists(_tau, min_size=6, max_size=6), st.lists(st.sampled_from([0.0, 1.0, 0.5]), min_size=6, max_size=6))
+def test_projection_keeps_the_box_and_satisfies_23(frac_hat, frac_true, tau, snap):
+    """For any tau and any theta_hat, theta in the box: the discrete update stays in the box,
+    and (23) holds, in its continuous form (20) at theta_hat and in the discrete form
+    ``(theta_hat+ - theta)^T [Gamma^-1 (theta_hat+ - theta_hat)/Ts - tau] <= 0`` (exactly: the
+    terms are checked with a round-off allowance of 1e-12 of their size, plus the rounding of the
+    update to the spacing of theta_hat)."""
+    frac_hat = np.where(np.asarray(snap) == 0.5, frac_hat, snap)  # put some estimates on a bound
+    theta_hat = LO + np.asarray(frac_hat) * (HI - LO)
+    theta = LO + np.asarray(frac_true) * (HI - LO)
+    tau = np.asarray(tau)
+    new = np.asarray(projected_update(jnp.asarray(theta_hat), jnp.asarray(GAMMA), jnp.asarray(tau), jnp.asarray(LO), jnp.asarray(HI), TS))
+    assert np.all(new >= LO) and np.all(new <= HI)
+    # (23), continuous: theta_tilde^T [Gamma^-1 Proj(Gamma tau) - tau] <= 0, per component
+    proj = np.asarray(projection(jnp.asarray(theta_hat), jnp.asarray(GAMMA * tau), jnp.asarray(LO), jnp.asarray(HI)))
+    pos = GAMMA > 0
+    term_c = (theta_hat - theta)[pos] * (proj[pos] / GAMMA[pos] - tau[pos])
+    assert np.all(term_c <= 1e-12 * (np.abs(theta_hat - theta)[pos] * np.abs(tau[pos]) + 1e-300))
+    # (23), discrete, at the projected point
+    term_d = (new - theta)[pos] * ((new - theta_hat)[pos] / (GAMMA[pos] * TS) - tau[pos])
+    # round-off allowance: the step itself is rounded to the spacing of theta_hat (an update far
+    # below eps |theta_hat| is lost in the addition)
+    step_rounding = np.finfo(float).eps * (np.abs(theta_hat) + np.abs(new))[pos] / (GAMMA[pos] * TS)
+    scale = np.abs(new - theta)[pos] * (np.abs(tau[pos]) + np.abs(new - theta_hat)[pos] / (GAMMA[pos] * TS))
+    assert np.all(term_d <= 1e-12 * scale + np.abs(new - theta)[pos] * step_rounding + 1e-300)
+
+
+def test_projection_passes_the_interior_rate_unchanged():
+    """Inside the box, the update is the plain Euler step theta_hat + Ts Gamma tau (to 1e-15)."""
+    theta_hat = (LO + HI) / 2
+    tau = np.array([1e-3, -2e-3, 1e-4, 1e2, -1e-4, 1e-1])
+    new = projected_update(jnp.asarray(theta_hat), jnp.asarray(GAMMA), jnp.asarray(tau), jnp.asarray(LO), jnp.asarray(HI), TS)
+    np.testing.assert_allclose(new, theta_hat + TS * GAMMA * tau, rtol=1e-15)
+
+
+# ---- eq. (39): the AD derivative of alpha2 -------------------------------------------------------
+
+def _random_points(n, seed=1):
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        ref = np.array([rng.uniform(0, 0.8), rng.uniform(-0.04, 0.04), rng.uniform(-0.04, 0.04)])
+        dref = np.array([ref[1], ref[2], rng.uniform(-0.05, 0.05)])
+        x1 = ref[0] + rng.normal(0, 1e-3)
+        x2 = ref[1] + rng.normal(0, 1e-2)
+        theta_hat = LO + rng.uniform(0, 1, 6) * (HI - LO)
+        xe1 = rng.normal(0, 0.5)
+        tangent = (dref, x2, rng.normal(0, 1.0), rng.normal(0, 1e-3, 6) * (HI - LO), rng.normal(0, 50.0))
+        yield (ref, x1, x2, theta_hat, xe1), tangent
+
+
+def test_alpha2_derivative_matches_central_difference():
+    """alpha2dot_c of (39), a jax.jvp of alpha2 along (t, x1, x2, theta_hat, xe1hat), equals a
+    central finite difference of alpha2 along the same direction: relative error < 1e-6 at 50
+    random points. The friction shape arctan(900 x2) is sharply curved, so the difference is
+    Richardson-extrapolated (steps 1e-5 and 5e-6 of the direction, truncation O(h^4))."""
+    ctrl = hl.adrac(GAINS, PS.plant, TS)
+    f = jax.jit(ctrl.alpha2)
+    jvp = jax.jit(lambda p, tg: jax.jvp(ctrl.alpha2, p, tg)[1])
+    worst = 0.0
+    for primals, tangent in _random_points(50):
+        primals = tuple(jnp.asarray(p, dtype=float) for p in primals)
+        tangent = tuple(jnp.asarray(v, dtype=float) for v in tangent)
+        ad = float(jvp(primals, tangent))
+        def central(h):
+            plus = tuple(p + h * v for p, v in zip(primals, tangent))
+            minus = tuple(p - h * v for p, v in zip(primals, tangent))
+            return (float(f(*plus)) - float(f(*minus))) / (2 * h)
+        h = 1e-5
+        fd = (4 * central(h / 2) - central(h)) / 3  # Richardson: O(h^4)
+        worst = max(worst, abs(ad - fd) / max(abs(ad), 1e-12))
+    assert worst < 1e-6
+
+
+def test_alpha2_depends_on_theta_hat_1_to_3_only():
+    """d alpha2 / d theta_hat_4..6 = 0: the reason the adaptation rate that (39) needs is known
+    before u (tau_1..3 do not depend on u)."""
+    ctrl = hl.adrac(GAINS, PS.plant, TS)
+    primals, _ = next(_random_points(1))
+    grad = jax.grad(ctrl.alpha2, argnums=3)(*(jnp.asarray(p, dtype=float) for p in primals))
+    assert np.all(np.asarray(grad)[3:] == 0.0) and np.all(np.asarray(grad)[:3] != 0.0)
+
+
+# ---- the three controllers as one function, and the closed loop -------------------------------
+
+def test_baselines_are_adrac_with_other_parameters():
+    """ADRC has Gamma = 0 and AC zero bandwidths; all else equal, and the three stack into one
+    pytree (same structure), so one compiled function serves all three."""
+    a, b, c = (f(GAINS, PS.plant, TS) for f in (hl.adrac, hl.adrc, hl.ac))
+    assert jax.tree_util.tree_structure(a) == jax.tree_util.tree_structure(b) == jax.tree_util.tree_structure(c)
+    assert np.all(np.asarray(b.gains.Gamma) == 0) and b.gains.omega_o1 == a.gains.omega_o1
+    assert c.gains.omega_o1 == 0 and c.gains.omega_o2 == 0 and c.gains.Gamma == a.gains.Gamma
+    stack([a, b, c])
+
+
+@pytest.fixture(scope="session")
+def case1_runs():
+    """Case 1 (40 s) with ADRAC, ADRC and AC in one vmapped call."""
+    ref = case1_reference()
+    n = int(round(ref.duration_s / TS))
+    samples = ref.evaluate(np.arange(n) * TS)
+    ctrls = stack([f(GAINS, PS.plant, TS) for f in (hl.adrac, hl.adrc, hl.ac)])
+    tr = hl.simulate_batch(ctrls, PS.plant, samples, valves=PS.valve, disturbances=PS.disturbance, Ts=TS,
+                           in_axes=(0, None, None, None, None, None, None))
+    return jax.tree_util.tree_map(np.asarray, tr)
+
+
+def test_case1_closed_loop_is_bounded_and_estimates_stay_in_bounds(case1_runs):
+    """ADRAC on Case 1: no fault, |z1| below 0.1 deg throughout, u finite and within +-15 V,
+    theta_hat inside [theta_min, theta_max] at every sample."""
+    tr = case1_runs.select(0)
+    assert not np.isfinite(tr.fault_time)
+    err = np.degrees(np.abs(tr.error))
+    assert np.all(np.isfinite(tr.x)) and np.all(np.isfinite(tr.u))
+    assert err.max() < 0.1
+    assert np.abs(tr.u).max() < 15.0
+    th = tr.log["theta_hat"]
+    assert np.all(th >= LO) and np.all(th <= HI)
+
+
+def test_case1_baselines_are_worse_than_adrac(case1_runs):
+    """The RMS tracking error over the run: ADRAC below AC (the disturbance compensation helps
+    by a wide margin). The ADRAC-versus-ADRC ordering is measured and reported by the
+    reproduction (docs/claims.md); here only the robust part of the paper's claim is asserted."""
+    rms = [np.sqrt(np.mean(np.degrees(case1_runs.select(i).error) ** 2)) for i in range(3)]
+    assert rms[0] < rms[2]
