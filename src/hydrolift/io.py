@@ -57,6 +57,12 @@ TIMESERIES_COLUMNS: tuple[str, ...] = (
 # ------------------------------------------------------------------------------------------------
 
 
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 @contextlib.contextmanager
 def atomic_writer(path: str | os.PathLike, mode: str = "w", *, newline: str | None = None) -> Iterator[Any]:
     """Open a temporary file next to ``path``; on success move it over ``path`` atomically.
@@ -90,6 +96,7 @@ def atomic_writer(path: str | os.PathLike, mode: str = "w", *, newline: str | No
             yield f
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes the file private; results are ordinary files
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(OSError):
@@ -194,15 +201,17 @@ def write_timeseries_csv(path: str | os.PathLike, data, *, columns: Sequence[str
     table = _column_table(cols, columns)
     with atomic_writer(path, "w", newline="") as f:
         f.write(",".join(columns) + "\n")
-        buf = []
-        for row in table.tolist():  # Python floats: repr is the shortest round-trip text
-            buf.append(",".join(map(repr, row)))
-            if len(buf) >= 4096:
-                f.write("\n".join(buf) + "\n")
-                buf.clear()
-        if buf:
-            f.write("\n".join(buf) + "\n")
+        for start in range(0, table.shape[0], _CHUNK_ROWS):
+            f.write(_format_rows(table[start:start + _CHUNK_ROWS]))
     return Path(path)
+
+
+_CHUNK_ROWS = 4096
+
+
+def _format_rows(block: np.ndarray) -> str:
+    """CSV text of a block of rows: Python floats' repr, the shortest text that reads back exactly."""
+    return "".join(",".join(map(repr, row)) + "\n" for row in block.tolist())
 
 
 def read_timeseries_csv(path: str | os.PathLike, *, expected: Sequence[str] | None = TIMESERIES_COLUMNS) -> dict[str, np.ndarray]:

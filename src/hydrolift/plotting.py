@@ -16,7 +16,9 @@ The six figures of a case (``FIGURES``):
 (c) theta_hat_1..3 of the ADRAC against the true values, one subplot each (Figures 5, 11);
 (d) theta_hat_4..6 likewise (Figures 6, 12);
 (e) the ESO disturbance estimates xe1_hat, xe2_hat against the true lumped disturbances of
-    the reduced model (Figures 7, 13);
+    the reduced model (``xe1_true``, ``xe2_true``: residuals with the true theta) and, when the
+    series hold them, against ``xe1_model``, ``xe2_model``: the same residuals with the
+    controller's theta_hat, which is what the ESO actually tracks (Figures 7, 13);
 (f) the ADRAC control input u with the valve dead-zone band (Figures 8, 14).
 """
 
@@ -36,8 +38,8 @@ __all__ = ["FIGURES", "FORMATS", "figure_basename", "plot_case", "envelope"]
 FIGURES: tuple[tuple[str, str, str], ...] = (
     ("a", "tracking", "Tracking performance of the ADRAC"),
     ("b", "errors", "Tracking errors of the three controllers"),
-    ("c", "theta_1_3", "Parameter estimates theta_1-theta_3 of the ADRAC"),
-    ("d", "theta_4_6", "Parameter estimates theta_4-theta_6 of the ADRAC"),
+    ("c", "theta_1_3", "Parameter estimates θ1-θ3 of the ADRAC"),
+    ("d", "theta_4_6", "Parameter estimates θ4-θ6 of the ADRAC"),
     ("e", "disturbances", "Disturbance estimates of the ADRAC"),
     ("f", "input", "Control input of the ADRAC"),
 )
@@ -250,12 +252,15 @@ def plot_case(
 
     # (e) disturbance estimates
     fig, (ax1, ax2) = _new_figure(2, 5.2)
-    for ax, hat, truth, name, unit in ((ax1, "xe1_hat", "xe1_true", r"x_{e1}", r"rad/s$^2$"),
-                                       (ax2, "xe2_hat", "xe2_true", r"x_{e2}", r"1/(m s$^3$)")):
-        if truth in s:
-            _line(ax, s, m, s[truth], color="k", ls="--", lw=1.0, label=rf"true lumped disturbance ${name}$")
-        _line(ax, s, m, s[hat], color=_COLOURS.get(main), lw=0.9, label=rf"ESO estimate $\hat{{{name}}}$ ({label})")
-        ax.set_ylabel(rf"${name}$ ({unit})", fontsize=10)
+    for ax, i, unit in ((ax1, 1, r"rad/s$^2$"), (ax2, 2, r"1/(m s$^3$)")):
+        if f"xe{i}_true" in s:
+            _line(ax, s, m, s[f"xe{i}_true"], color="k", ls="--", lw=1.0,
+                  label=rf"true lumped disturbance $x_{{e{i}}}$ (true $\theta$)")
+        if f"xe{i}_model" in s:
+            _line(ax, s, m, s[f"xe{i}_model"], color="0.45", ls=":", lw=1.2,
+                  label=rf"what the ESO estimates: $x_{{e{i}}} + \tilde\theta^T\varphi_{i + 1}$ (with $\hat\theta$)")
+        _line(ax, s, m, s[f"xe{i}_hat"], color=_COLOURS.get(main), lw=0.9, label=rf"ESO estimate $\hat x_{{e{i}}}$ ({label})")
+        ax.set_ylabel(rf"$x_{{e{i}}}$ ({unit})", fontsize=10)
         ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4), useMathText=True)
     _mark_fault([ax1, ax2], main, m)
     fig.suptitle(_title(case, FIGURES[4][2], numbers[4]), fontsize=11)

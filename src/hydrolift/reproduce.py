@@ -38,7 +38,7 @@ from .controllers.adrac import ADRACGains
 from .errors import ConfigError
 from .params import SimulationSettings, stack
 from .plant import check_feasibility, equilibrium_state
-from .reduced import theta_true
+from .reduced import phi2, phi3, theta_true, x3_from_pressures
 from .reference import Reference, Sinusoid, SmoothMove, SplineReference, case1_reference, case2_reference
 from .simulate import Limits, simulate, simulate_batch
 
@@ -62,6 +62,8 @@ __all__ = [
     "check_run_feasible",
     "check_output_folder",
     "run_metrics",
+    "run_params",
+    "model_disturbances",
     "simulate_run",
     "simulate_case",
     "write_run",
@@ -295,7 +297,8 @@ class RunResult:
     spec : RunSpec
     series : dict of str to numpy.ndarray
         The ``timeseries.csv`` columns plus ``xe1_true`` and ``xe2_true`` (the true lumped
-        disturbances of the reduced model, for the disturbance figure).
+        disturbances of the reduced model) and ``xe1_model``, ``xe2_model``
+        (:func:`model_disturbances`), for the disturbance figure.
     metrics : dict
         The ``metrics.json`` record (:func:`run_metrics`).
     elapsed_s : float
@@ -421,11 +424,28 @@ def run_metrics(trajectory, spec: RunSpec, controller=None, x0=None) -> dict[str
     return record
 
 
+def model_disturbances(series: Mapping[str, np.ndarray], xe_true: np.ndarray, plant) -> tuple[np.ndarray, np.ndarray]:
+    """The lumped disturbances as the controller's model sees them, row by row.
+
+    The ESOs (24)-(25) run on the model with the estimate theta_hat, so what they track is
+    ``Delta_1 + (theta - theta_hat)^T phi2`` and ``Delta_2 + (theta - theta_hat)^T phi3``, not
+    the residuals with the true theta (``xe_true``). Returns the two, (N,) each.
+    """
+    x1, x2, u = series["q"], series["dq"], series["u"]
+    x3 = np.asarray(x3_from_pressures(series["P1"], series["P2"], plant))
+    theta_hat = np.column_stack([series[f"theta_hat_{i}"] for i in range(1, 7)])
+    dtheta = np.asarray(theta_true(plant))[None, :] - theta_hat
+    f2 = np.asarray(phi2(x1, x2, plant)).T
+    f3 = np.asarray(phi3(u, x1, x2, x3, plant)).T
+    return xe_true[:, 0] + np.sum(dtheta * f2, axis=1), xe_true[:, 1] + np.sum(dtheta * f3, axis=1)
+
+
 def _result(trajectory, spec: RunSpec, controller, x0, elapsed: float) -> RunResult:
     series = hio.timeseries_columns(trajectory)
     xe = np.asarray(trajectory.xe_true, dtype=np.float64)
     series["xe1_true"] = xe[:, 0]
     series["xe2_true"] = xe[:, 1]
+    series["xe1_model"], series["xe2_model"] = model_disturbances(series, xe, spec.plant_set.plant)
     return RunResult(spec, series, run_metrics(trajectory, spec, controller, x0), elapsed)
 
 
