@@ -22,6 +22,8 @@ from .controllers import ADRAC, ADRACGains, OpenLoop, ac, adrac, adrc  # noqa: E
 from .plant import check_feasibility, equilibrium_state, vector_field  # noqa: E402
 from .reduced import theta_true  # noqa: E402
 from .simulate import Limits, Trajectory, simulate, simulate_batch  # noqa: E402
+from .reference import SmoothMove, Sinusoid, SplineReference, case1_reference, case2_reference  # noqa: E402
+from .metrics import tracking_metrics  # noqa: E402
 
 __version__ = "0.1.0"
 
@@ -50,4 +52,10 @@ __all__ = [
     "Trajectory",
     "simulate",
     "simulate_batch",
+    "SmoothMove",
+    "Sinusoid",
+    "SplineReference",
+    "case1_reference",
+    "case2_reference",
+    "tracking_metrics",
 ]

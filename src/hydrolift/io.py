@@ -38,7 +38,6 @@ __all__ = [
     "read_json",
     "write_metrics_csv",
     "read_metrics_csv",
-    "format_float",
 ]
 
 TIMESERIES_COLUMNS: tuple[str, ...] = (
@@ -105,15 +104,23 @@ def atomic_writer(path: str | os.PathLike, mode: str = "w", *, newline: str | No
 
 
 def write_text(path: str | os.PathLike, text: str) -> Path:
-    """Write ``text`` (UTF-8) to ``path`` atomically; returns the path."""
+    """Write ``text`` to ``path`` atomically (UTF-8, newlines as given).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The destination.
+    text : str
+        The content.
+
+    Returns
+    -------
+    pathlib.Path
+        ``path``.
+    """
     with atomic_writer(path, "w", newline="") as f:
         f.write(text)
     return Path(path)
-
-
-def format_float(value: float) -> str:
-    """Full-precision text of a float: ``repr`` (reads back to the same float64), ``nan``, ``inf``."""
-    return repr(float(value))
 
 
 # ------------------------------------------------------------------------------------------------
@@ -275,8 +282,22 @@ def _parses(cell: str) -> bool:
 def to_jsonable(obj: Any) -> Any:
     """``obj`` with NumPy / JAX values turned into Python ones and NaN, +-inf into None.
 
-    Mappings become dicts (keys as str), sequences and arrays become lists, dataclass-like
-    values must be converted by the caller. Floats stay floats (full precision).
+    Parameters
+    ----------
+    obj : Any
+        None, bool, str, numbers, paths, mappings, sequences and arrays (nested). Other
+        objects (dataclasses ...) must be converted by the caller.
+
+    Returns
+    -------
+    Any
+        The same data as JSON types: mappings become dicts with str keys, sequences and arrays
+        become lists, floats stay floats (full precision), non-finite floats become None.
+
+    Raises
+    ------
+    TypeError
+        For an object that has no JSON form.
     """
     if obj is None or isinstance(obj, (bool, str)):
         return obj
@@ -318,13 +339,42 @@ def metrics_to_json(metrics: Mapping[str, Any]) -> str:
 
 
 def write_json(path: str | os.PathLike, data: Mapping[str, Any]) -> Path:
-    """Write ``data`` as strict JSON (see :func:`metrics_to_json`) to ``path`` atomically."""
+    """Write ``data`` as strict JSON (see :func:`metrics_to_json`) to ``path`` atomically.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The destination (``.../metrics.json``).
+    data : mapping
+        JSON-like data (:func:`to_jsonable`).
+
+    Returns
+    -------
+    pathlib.Path
+        ``path``.
+    """
     text = metrics_to_json(data)
     return write_text(path, text)
 
 
 def read_json(path: str | os.PathLike) -> Any:
-    """Read a JSON file written by :func:`write_json`."""
+    """Read a JSON file written by :func:`write_json`.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file.
+
+    Returns
+    -------
+    Any
+        The parsed data (``null`` is None).
+
+    Raises
+    ------
+    ConfigError
+        If the file cannot be read or is not valid JSON.
+    """
     source = str(path)
     try:
         return json.loads(Path(path).read_text(encoding="utf-8"))
@@ -371,6 +421,17 @@ def write_metrics_csv(path: str | os.PathLike, rows: Iterable[Mapping[str, Any]]
 
 
 def read_metrics_csv(path: str | os.PathLike) -> list[dict[str, str]]:
-    """Read ``metrics.csv`` as a list of ``{column: text}`` rows."""
+    """Read ``metrics.csv``.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file.
+
+    Returns
+    -------
+    list of dict of str to str
+        One ``{column: cell text}`` per row (an empty cell is ``""``, i.e. null).
+    """
     with open(path, encoding="utf-8", newline="") as f:
         return list(csv.DictReader(f))

@@ -29,6 +29,7 @@ __all__ = [
     "valve_regions",
     "dead_zone_crossings",
     "dead_zone_analysis",
+    "dead_zone_window_sensitivity",
 ]
 
 FINAL_FRACTION = 0.25
@@ -40,6 +41,9 @@ DEAD_ZONE_WINDOW_S = 0.1
 Long against the closed-loop error dynamics (1/k1 = 1/omega_o = 5 ms with the paper's gains),
 short against the disturbances (periods 2 s and 6.3 s), so that a jump is not averaged away.
 """
+
+SENSITIVITY_WINDOWS_S = (0.02, 0.05, 0.1, 0.2)
+"""Windows over which :func:`dead_zone_window_sensitivity` repeats the analysis."""
 
 
 def _float_or_none(x) -> float | None:
@@ -59,7 +63,18 @@ def _valid(trajectory) -> np.ndarray:
 
 
 def error_deg(trajectory) -> np.ndarray:
-    """Tracking error ``q - q_ref`` of every logged row, in degrees."""
+    """Tracking error of every logged row.
+
+    Parameters
+    ----------
+    trajectory : Trajectory
+        A run (or a batch: the last axes are used).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``q - q_ref`` in degrees.
+    """
     x = np.asarray(trajectory.x, dtype=np.float64)
     ref = np.asarray(trajectory.reference, dtype=np.float64)
     return np.degrees(x[..., 0] - ref[..., 0])
@@ -321,3 +336,21 @@ def dead_zone_analysis(trajectory, *, window_s: float = DEAD_ZONE_WINDOW_S, cont
         "control_median_ratio": float(np.median(control)) if control else None,
         "control_p95_ratio": float(np.percentile(control, 95)) if control else None,
     }
+
+
+def dead_zone_window_sensitivity(trajectory, windows_s=SENSITIVITY_WINDOWS_S) -> list[dict[str, Any]]:
+    """:func:`dead_zone_analysis` repeated for several windows: how much the verdict depends on it.
+
+    Returns
+    -------
+    list of dict
+        Per window: ``window_s``, ``n_episodes``, ``median_ratio``, ``control_p95_ratio`` and
+        ``jump`` (``median_ratio > control_p95_ratio``; None if either is missing).
+    """
+    out = []
+    for w in windows_s:
+        dz = dead_zone_analysis(trajectory, window_s=w)
+        med, p95 = dz["median_ratio"], dz["control_p95_ratio"]
+        out.append({"window_s": dz["window_s"], "n_episodes": dz["n_episodes"], "median_ratio": med,
+                    "control_p95_ratio": p95, "jump": None if med is None or p95 is None else bool(med > p95)})
+    return out

@@ -33,7 +33,7 @@ import numpy as np
 
 from .io import atomic_writer
 
-__all__ = ["FIGURES", "FORMATS", "figure_basename", "plot_case", "envelope"]
+__all__ = ["FIGURES", "FORMATS", "figure_basename", "draw_case", "plot_case", "envelope", "visible_rows"]
 
 FIGURES: tuple[tuple[str, str, str], ...] = (
     ("a", "tracking", "Tracking performance of the ADRAC"),
@@ -65,7 +65,20 @@ _MAX_POINTS = 4000  # per line: a min/max envelope keeps every spike, the files 
 
 
 def figure_basename(case: str, key: str) -> str:
-    """File name (without extension) of figure ``key`` of ``case``: ``case1_a_tracking``."""
+    """File name of a figure, without extension.
+
+    Parameters
+    ----------
+    case : str
+        ``"case1"`` or ``"case2"``.
+    key : str
+        ``"a"`` .. ``"f"`` (see :data:`FIGURES`).
+
+    Returns
+    -------
+    str
+        For example ``case1_a_tracking``.
+    """
     name = {k: n for k, n, _ in FIGURES}[key]
     return f"{case}_{key}_{name}"
 
@@ -103,15 +116,28 @@ def envelope(t: np.ndarray, y: np.ndarray, max_points: int = _MAX_POINTS) -> tup
     return t[idx], y[idx]
 
 
-def _visible(series: Mapping[str, np.ndarray], meta: Mapping[str, Any]) -> np.ndarray:
-    """Rows to draw: those before the fault (all if none)."""
+def visible_rows(series: Mapping[str, np.ndarray], meta: Mapping[str, Any]) -> np.ndarray:
+    """The rows a figure draws: those before the run's fault.
+
+    Parameters
+    ----------
+    series : mapping
+        The run's columns (``t`` is used).
+    meta : mapping
+        Its metrics record (``fault_time_s`` is used).
+
+    Returns
+    -------
+    numpy.ndarray of bool
+        True for rows with ``t < fault_time_s`` (all rows if the run has no fault).
+    """
     t = np.asarray(series["t"])
     ft = meta.get("fault_time_s")
     return np.ones(t.shape, bool) if ft is None else t < ft
 
 
 def _line(ax, series, meta, values, **kw):
-    m = _visible(series, meta)
+    m = visible_rows(series, meta)
     tt, yy = envelope(np.asarray(series["t"])[m], np.asarray(values)[m])
     ax.plot(tt, yy, **kw)
 
@@ -165,16 +191,14 @@ def _title(case: str, title: str, number: int | None) -> str:
     return f"{case}: {title}" + (f" (cf. paper Figure {number})" if number else "")
 
 
-def plot_case(
+def draw_case(
     case: str,
     series: Mapping[str, Mapping[str, np.ndarray]],
     metrics: Mapping[str, Mapping[str, Any]],
-    out_dir: str | os.PathLike,
     *,
     paper_figures: Sequence[int] | None = None,
-    formats: Sequence[str] = FORMATS,
-) -> list[Path]:
-    """Draw the six figures of one case and write them as PNG and PDF.
+) -> list[tuple[str, Any]]:
+    """Draw the six figures of one case (without saving them).
 
     Parameters
     ----------
@@ -186,19 +210,14 @@ def plot_case(
     metrics : mapping
         ``{controller: metrics record}``; ``status``, ``fault_time_s``, ``theta_true`` and
         ``params.valve`` are read.
-    out_dir : path
-        The figures folder (created if needed).
     paper_figures : sequence of int, optional
         The paper's figure numbers of (a)-(f), shown in the titles.
-    formats : sequence of str
-        File formats.
 
     Returns
     -------
-    list of pathlib.Path
-        The files written.
+    list of (str, matplotlib.figure.Figure)
+        ``(file base name, figure)`` for (a)-(f).
     """
-    out_dir = Path(out_dir)
     numbers = list(paper_figures) if paper_figures else [None] * len(FIGURES)
     main = "adrac" if "adrac" in series else next(iter(series))
     s, m = series[main], metrics[main]
@@ -206,7 +225,7 @@ def plot_case(
     duration = float(t[-1] + (t[1] - t[0] if len(t) > 1 else 0.0))
     label = _LABELS.get(main, main)
     order = [c for c in ("adrac", "adrc", "ac") if c in series] + [c for c in series if c not in _LABELS]
-    written: list[Path] = []
+    figures: list[tuple[str, Any]] = []
 
     # (a) tracking
     fig, (ax1, ax2) = _new_figure(2, 5.2)
@@ -219,7 +238,7 @@ def plot_case(
     _mark_fault([ax1, ax2], main, m)
     fig.suptitle(_title(case, FIGURES[0][2], numbers[0]), fontsize=11)
     _finish(fig, [ax1, ax2], duration)
-    written += _save(fig, out_dir, figure_basename(case, "a"), formats)
+    figures.append((figure_basename(case, "a"), fig))
 
     # (b) errors of the three controllers
     fig, (ax,) = _new_figure(1, 4.0)
@@ -231,7 +250,7 @@ def plot_case(
     ax.set_ylabel("tracking error $q - q_d$ (deg)", fontsize=10)
     fig.suptitle(_title(case, FIGURES[1][2], numbers[1]), fontsize=11)
     _finish(fig, [ax], duration)
-    written += _save(fig, out_dir, figure_basename(case, "b"), formats)
+    figures.append((figure_basename(case, "b"), fig))
 
     # (c), (d) parameter estimates
     true = m.get("theta_true") or [None] * 6
@@ -248,7 +267,7 @@ def plot_case(
         _mark_fault(axes, main, m)
         fig.suptitle(_title(case, FIGURES[fig_i][2], numbers[fig_i]), fontsize=11)
         _finish(fig, axes, duration)
-        written += _save(fig, out_dir, figure_basename(case, key), formats)
+        figures.append((figure_basename(case, key), fig))
 
     # (e) disturbance estimates
     fig, (ax1, ax2) = _new_figure(2, 5.2)
@@ -265,7 +284,7 @@ def plot_case(
     _mark_fault([ax1, ax2], main, m)
     fig.suptitle(_title(case, FIGURES[4][2], numbers[4]), fontsize=11)
     _finish(fig, [ax1, ax2], duration)
-    written += _save(fig, out_dir, figure_basename(case, "e"), formats)
+    figures.append((figure_basename(case, "e"), fig))
 
     # (f) control input
     fig, (ax,) = _new_figure(1, 4.0)
@@ -278,5 +297,37 @@ def plot_case(
     _mark_fault([ax], main, m)
     fig.suptitle(_title(case, FIGURES[5][2], numbers[5]), fontsize=11)
     _finish(fig, [ax], duration)
-    written += _save(fig, out_dir, figure_basename(case, "f"), formats)
-    return written
+    figures.append((figure_basename(case, "f"), fig))
+    return figures
+
+
+def plot_case(
+    case: str,
+    series: Mapping[str, Mapping[str, np.ndarray]],
+    metrics: Mapping[str, Mapping[str, Any]],
+    out_dir: str | os.PathLike,
+    *,
+    paper_figures: Sequence[int] | None = None,
+    formats: Sequence[str] = FORMATS,
+) -> list[Path]:
+    """Draw the six figures of one case (:func:`draw_case`) and write each as PNG and PDF.
+
+    Parameters
+    ----------
+    case, series, metrics, paper_figures
+        As in :func:`draw_case`.
+    out_dir : path
+        The figures folder (created if needed).
+    formats : sequence of str
+        File formats.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The files written.
+    """
+    out_dir = Path(out_dir)
+    paths: list[Path] = []
+    for base, fig in draw_case(case, series, metrics, paper_figures=paper_figures):
+        paths += _save(fig, out_dir, base, formats)
+    return paths

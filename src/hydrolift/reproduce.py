@@ -24,6 +24,7 @@ import math
 import os
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
@@ -37,10 +38,11 @@ from .controllers import CONTROLLERS
 from .controllers.adrac import ADRACGains
 from .errors import ConfigError
 from .params import SimulationSettings, stack
-from .plant import check_feasibility, equilibrium_state
+from .plant import equilibrium_state
 from .reduced import phi2, phi3, theta_true, x3_from_pressures
 from .reference import Reference, Sinusoid, SmoothMove, SplineReference, case1_reference, case2_reference
 from .simulate import Limits, simulate, simulate_batch
+from .validation import validate_run
 
 __all__ = [
     "CASES",
@@ -141,7 +143,19 @@ def parse_case(case: Any) -> str:
 
 
 def case_reference(case: Any) -> Reference:
-    """The reference of a case: :func:`~hydrolift.reference.case1_reference` (40 s) or case2 (80 s)."""
+    """The reference of a case.
+
+    Parameters
+    ----------
+    case : int or str
+        ``1``, ``"1"``, ``"case1"`` (or 2).
+
+    Returns
+    -------
+    Reference
+        :func:`~hydrolift.reference.case1_reference` (40 s) or
+        :func:`~hydrolift.reference.case2_reference` (80 s).
+    """
     return {"case1": case1_reference, "case2": case2_reference}[parse_case(case)]()
 
 
@@ -165,7 +179,19 @@ def reference_table(reference: Reference, duration_s: float, Ts: float) -> np.nd
 
 
 def describe_reference(reference: Reference) -> dict[str, Any]:
-    """Everything needed to rebuild ``reference``: its kind and parameters (and samples)."""
+    """Everything needed to rebuild ``reference``.
+
+    Parameters
+    ----------
+    reference : Reference
+        A SmoothMove, Sinusoid or SplineReference (others: kind and duration only).
+
+    Returns
+    -------
+    dict
+        ``kind``, ``name``, the constructor's parameters (for a spline: its file, the file's
+        sha256 and angle unit, the degree and the samples in s and rad) and ``holds_after_s``.
+    """
     out: dict[str, Any] = {"kind": type(reference).__name__, "name": getattr(reference, "name", None)}
     if isinstance(reference, (SmoothMove, Sinusoid)):
         for f in dataclasses.fields(reference):
@@ -246,17 +272,21 @@ class RunSpec:
 
 
 def check_run_feasible(spec: RunSpec, table: np.ndarray | None = None) -> None:
-    """Raise :class:`ConfigError` if the supply pressure cannot hold the arm over the reference.
+    """Raise :class:`ConfigError` if the run cannot be simulated as configured.
 
-    Calls :func:`hydrolift.plant.check_feasibility` on the smallest and largest angle of the
-    run's reference table. Done before anything is simulated.
+    Done before anything is simulated, on the reference as sampled for the run: the settings,
+    the reach of the cylinder over the reference's angles, and the supply pressure, which must
+    hold the arm at rest over [min, max] of the reference angle
+    (:func:`hydrolift.plant.check_feasibility`), then the observers at Ts, all through
+    :func:`hydrolift.validation.validate_run`.
     """
     table = spec.table() if table is None else table
     q = table[:, 0]
-    try:
-        check_feasibility(spec.plant_set.plant, float(q.min()), float(q.max()))
-    except ConfigError as err:
-        raise err.with_source(f"plant set {spec.plant_set_arg!r}") from None
+    source = f"plant set {spec.plant_set_arg!r}"
+    ref_source = getattr(spec.reference, "source", None) or f"{spec.case} reference"
+    validate_run(spec.plant_set, spec.gains, spec.Ts, spec.substeps, spec.duration_s, q,
+                 reference_times_s=np.arange(q.size) * spec.Ts, plant_source=source,
+                 gains_source=f"gain set {spec.gains_arg!r}", reference_source=ref_source)
 
 
 def check_output_folder(out: str | os.PathLike, names: Sequence[str], force: bool) -> Path:
@@ -324,7 +354,23 @@ def _asdict(obj) -> dict[str, Any]:
 
 
 def run_params(spec: RunSpec, controller, x0) -> dict[str, Any]:
-    """The ``params`` entry of ``metrics.json``: everything needed to repeat the run."""
+    """The ``params`` entry of ``metrics.json``: everything needed to repeat the run.
+
+    Parameters
+    ----------
+    spec : RunSpec
+        What was run.
+    controller : ADRAC
+        The controller used (its gains are the ones actually used).
+    x0 : array_like, shape (4,)
+        The initial state.
+
+    Returns
+    -------
+    dict
+        ``plant_set``, ``plant``, ``valve``, ``disturbance``, ``gains_set``, ``gains``,
+        ``controller``, ``simulation``, ``limits``, ``reference``, ``metrics_options``.
+    """
     ps = spec.plant_set
     return {
         "plant_set": {"name": ps.name, "given_as": spec.plant_set_arg},
@@ -356,6 +402,7 @@ def run_params(spec: RunSpec, controller, x0) -> dict[str, Any]:
         "metrics_options": {
             "final_fraction": hmetrics.FINAL_FRACTION,
             "dead_zone_window_s": hmetrics.DEAD_ZONE_WINDOW_S,
+            "dead_zone_sensitivity_windows_s": list(hmetrics.SENSITIVITY_WINDOWS_S),
         },
     }
 
@@ -417,6 +464,7 @@ def run_metrics(trajectory, spec: RunSpec, controller=None, x0=None) -> dict[str
         "theta_hat0": list(np.asarray(g.theta_hat0, dtype=float)),
         "dead_zone_crossings": dz["crossings"],
         "dead_zone_error_jump": dz,
+        "dead_zone_window_sensitivity": hmetrics.dead_zone_window_sensitivity(trajectory),
     }
     for key in ("pre_fault_theta_last", "pre_fault_theta_in_bounds"):
         if key in par:
@@ -431,13 +479,16 @@ def model_disturbances(series: Mapping[str, np.ndarray], xe_true: np.ndarray, pl
     ``Delta_1 + (theta - theta_hat)^T phi2`` and ``Delta_2 + (theta - theta_hat)^T phi3``, not
     the residuals with the true theta (``xe_true``). Returns the two, (N,) each.
     """
-    x1, x2, u = series["q"], series["dq"], series["u"]
-    x3 = np.asarray(x3_from_pressures(series["P1"], series["P2"], plant))
-    theta_hat = np.column_stack([series[f"theta_hat_{i}"] for i in range(1, 7)])
-    dtheta = np.asarray(theta_true(plant))[None, :] - theta_hat
-    f2 = np.asarray(phi2(x1, x2, plant)).T
-    f3 = np.asarray(phi3(u, x1, x2, x3, plant)).T
-    return xe_true[:, 0] + np.sum(dtheta * f2, axis=1), xe_true[:, 1] + np.sum(dtheta * f3, axis=1)
+    import jax.numpy as jnp
+
+    with np.errstate(all="ignore"):  # rows after a fault may hold inf and NaN
+        x1, x2, u = (jnp.asarray(series[k]) for k in ("q", "dq", "u"))
+        x3 = x3_from_pressures(jnp.asarray(series["P1"]), jnp.asarray(series["P2"]), plant)
+        theta_hat = np.column_stack([series[f"theta_hat_{i}"] for i in range(1, 7)])
+        dtheta = np.asarray(theta_true(plant))[None, :] - theta_hat
+        f2 = np.asarray(phi2(x1, x2, plant)).T
+        f3 = np.asarray(phi3(u, x1, x2, x3, plant)).T
+        return xe_true[:, 0] + np.sum(dtheta * f2, axis=1), xe_true[:, 1] + np.sum(dtheta * f3, axis=1)
 
 
 def _result(trajectory, spec: RunSpec, controller, x0, elapsed: float) -> RunResult:
@@ -499,14 +550,38 @@ def simulate_case(specs: Sequence[RunSpec]) -> list[RunResult]:
 
 
 def write_run(result: RunResult, folder: str | os.PathLike) -> list[Path]:
-    """Write ``folder/timeseries.csv`` and ``folder/metrics.json`` (each atomically)."""
+    """Write the files of one run, each atomically.
+
+    Parameters
+    ----------
+    result : RunResult
+        The run.
+    folder : path
+        Destination; ``folder/timeseries.csv`` and ``folder/metrics.json`` are written.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The two files.
+    """
     folder = Path(folder)
     return [hio.write_timeseries_csv(folder / "timeseries.csv", result.series),
             hio.write_json(folder / "metrics.json", result.metrics)]
 
 
 def metrics_rows(results: Sequence[RunResult] | Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
-    """One row of scalar metrics (:data:`METRICS_CSV_COLUMNS`) per run."""
+    """The scalar metrics of each run, as rows of ``metrics.csv``.
+
+    Parameters
+    ----------
+    results : sequence of RunResult or of metrics records
+        The runs.
+
+    Returns
+    -------
+    list of dict
+        One ``{column: value}`` per run, with the keys of :data:`METRICS_CSV_COLUMNS`.
+    """
     rows = []
     for r in results:
         m = r.metrics if isinstance(r, RunResult) else r
@@ -593,9 +668,23 @@ def _claim_dead_zone(case: str, runs: Mapping[str, Mapping[str, Any]]) -> dict[s
                      summary=f"no crossing-free window to compare with ({a['crossings']} crossings){note}")
         return claim
     holds = a["median_ratio"] > a["control_p95_ratio"]
+    episodes = (runs["adrac"].get("dead_zone_error_jump") or {}).get("episodes") or []
+    ratios = [(ep["ratio"], ep["t_start_s"]) for ep in episodes if ep.get("ratio") is not None]
+    above = sum(r > a["control_p95_ratio"] for r, _ in ratios)
+    where = f" at t = {_g(max(ratios)[1])} s" if ratios else ""
+    numbers["adrac"]["episodes_above_control_p95"] = above
     summary = (f"{a['crossings']} crossings in {a['n_episodes']} episodes; max |e| after/before a crossing: median "
-               f"{_g(a['median_ratio'])} (max {_g(a['max_ratio'])}, largest rise {_g(a['max_jump_deg'])} deg) vs "
-               f"{_g(a['control_p95_ratio'])} (95th percentile) away from crossings, window {_g(a['window_s'])} s{note}")
+               f"{_g(a['median_ratio'])} vs {_g(a['control_p95_ratio'])} (95th percentile) away from crossings "
+               f"(window {_g(a['window_s'])} s); {above} of {a['n_episodes']} episodes above it, the largest ratio "
+               f"{_g(a['max_ratio'])}{where}, largest rise {_g(a['max_jump_deg'])} deg{note}")
+    others = [w for w in runs["adrac"].get("dead_zone_window_sensitivity") or []
+              if w.get("window_s") is not None and not math.isclose(w["window_s"], a["window_s"])]
+    if others:
+        numbers["adrac"]["window_sensitivity"] = others
+        summary += "; other windows: " + ", ".join(
+            f"{_g(w['window_s'])} s {'jump' if w['jump'] else ('no jump' if w['jump'] is not None else 'n/a')}"
+            + (f" ({_g(w['median_ratio'])} vs {_g(w['control_p95_ratio'])})" if w["jump"] is not None else "")
+            for w in others)
     claim.update(verdict=CONFIRMED if holds else FAILED, numbers=numbers, summary=summary)
     return claim
 
@@ -680,7 +769,22 @@ def _cell(v: Any) -> str:
 
 
 def format_table(rows: Sequence[Sequence[Any]], header: Sequence[str], *, markdown: bool = False) -> str:
-    """A plain-text (aligned) or Markdown table of ``rows`` under ``header``."""
+    """A table as text.
+
+    Parameters
+    ----------
+    rows : sequence of sequences
+        The cells (None is shown ``-``, floats with 4 significant digits, booleans yes/no).
+    header : sequence of str
+        Column titles.
+    markdown : bool
+        A Markdown table (``|`` escaped) instead of aligned plain text.
+
+    Returns
+    -------
+    str
+        The table, ending with a newline.
+    """
     cells = [[_cell(v) for v in row] for row in rows]
     if markdown:
         esc = [[c.replace("|", "\\|") for c in row] for row in cells]
@@ -704,7 +808,19 @@ _TABLE_COLUMNS = (
 
 
 def format_metrics_table(rows: Sequence[Mapping[str, Any]], *, markdown: bool = False) -> str:
-    """The metrics table (one row per run) as text or Markdown."""
+    """The metrics table (one row per run) as text or Markdown.
+
+    Parameters
+    ----------
+    rows : sequence of mapping
+        :func:`metrics_rows` output.
+    markdown : bool
+        Markdown instead of plain text.
+
+    Returns
+    -------
+    str
+    """
     body = []
     for r in rows:
         line = [r.get(k) for k, _ in _TABLE_COLUMNS]
@@ -715,13 +831,37 @@ def format_metrics_table(rows: Sequence[Mapping[str, Any]], *, markdown: bool = 
 
 
 def format_claims_table(claims: Sequence[Mapping[str, Any]], *, markdown: bool = False) -> str:
-    """The claims and their verdicts as text or Markdown."""
+    """The claims and their verdicts as text or Markdown.
+
+    Parameters
+    ----------
+    claims : sequence of mapping
+        :func:`check_claims` output.
+    markdown : bool
+        Markdown instead of plain text.
+
+    Returns
+    -------
+    str
+    """
     rows = [(c["claim"], c["case"], c["title"], c["verdict"], c["summary"]) for c in claims]
     return format_table(rows, ("#", "case", "claim", "verdict", "numbers"), markdown=markdown)
 
 
 def report_markdown(rep: "Reproduction") -> str:
-    """The text of ``report.md`` for a reproduction."""
+    """The text of ``report.md``.
+
+    Parameters
+    ----------
+    rep : Reproduction
+        The runs, claims and timings.
+
+    Returns
+    -------
+    str
+        Markdown: settings, metrics table, claims and their verdicts, parameter estimates, and
+        the figures as relative links (``figures/...``).
+    """
     from . import __version__
     from .plotting import FIGURES, figure_basename
 
@@ -748,7 +888,9 @@ def report_markdown(rep: "Reproduction") -> str:
     if rep.duration_scale != 1.0:
         lines.append(f"- **Shortened run**: durations scaled by {rep.duration_scale:g}; not the paper's study.")
     t = rep.timings_s
-    lines.append("- Wall time: " + ", ".join(f"{k.replace('_', ' ')} {v:.1f} s" for k, v in t.items()) + ".")
+    lines.append("- Wall time: " + ", ".join(f"{k.replace('_', ' ')} {v:.1f} s" for k, v in t.items())
+                 + " (simulation times include compilation; a case's files and figures are written while the "
+                 "next case simulates).")
     lines += ["", "## Metrics", "",
               "Error e = q - q_ref in degrees; *final* = the last 25 % of the run. A faulted run has no error metrics "
               "(see its metrics.json, `pre_fault`). Per-run files: `<case>/<controller>/timeseries.csv` and `metrics.json`; "
@@ -766,8 +908,10 @@ def report_markdown(rep: "Reproduction") -> str:
         "x_v changes between zero and nonzero (u crosses +-b) or jumps across the dead-zone; crossings closer than the "
         f"window ({hmetrics.DEAD_ZONE_WINDOW_S:g} s) form one episode. For each episode the largest |e| in the window "
         "after its start is divided by the largest |e| in the window before. CONFIRMED if the median of that ratio "
-        "exceeds the 95th percentile of the same ratio at instants with no crossing in either window. Checked for "
-        "Case 2 as well, where the paper does not state it.",
+        "exceeds the 95th percentile of the same ratio at instants with no crossing in either window. The verdict "
+        "depends on the window; the summary gives it for the other windows too (0.02, 0.05, 0.2 s), so that a "
+        "verdict that holds for one window only can be seen. Checked for Case 2 as well, where the paper does not "
+        "state it.",
         f"3. **Parameter convergence** (Section 4: 'all of which obtained good convergence characteristics'): every "
         f"|theta_final - theta_true| / |theta_true| <= {CONVERGENCE_TOLERANCE:.0%} (the paper gives no number; this "
         "tolerance is ours) and every estimate inside [theta_min, theta_max] throughout.",
@@ -787,8 +931,13 @@ def report_markdown(rep: "Reproduction") -> str:
                 rows.append((f"theta{i + 1}", n["theta_true"][i], fin, None if rel is None else rel * 100,
                              None if rel0 is None else rel0 * 100))
             lines.append(format_table(rows, ("parameter", "true", "final", "rel. error %", "initial rel. error %"), markdown=True))
+    if not rep.figures:
+        return "\n".join(lines).rstrip() + "\n"
     lines += ["## Figures", "",
-              "Each figure is given as PNG (shown) and PDF. A run that faulted is drawn up to its fault, marked by a vertical line.", ""]
+              "Each figure is given as PNG (shown) and PDF. A run that faulted is drawn up to its fault, marked by a vertical line.",
+              "In (e), the ESO estimates are compared with the true lumped disturbances of the reduced model (residuals with the "
+              "true theta) and with what the ESO actually tracks: the same residuals with the controller's estimate theta_hat "
+              "(they differ by (theta - theta_hat)^T phi).", ""]
     for case in rep.runs:
         numbers = list(PAPER_FIGURES.get(case, []))
         lines += [f"### {case} (paper Figures {numbers[0]}-{numbers[-1]})" if numbers else f"### {case}", ""]
@@ -815,6 +964,7 @@ class Reproduction:
     timings_s: dict[str, float]
     files: list[Path] = field(default_factory=list)
     duration_scale: float = 1.0
+    figures: bool = True
 
     @property
     def faults(self) -> list[tuple[str, str, str, float]]:
@@ -887,39 +1037,55 @@ def reproduce(
     timings: dict[str, float] = {}
     runs: dict[str, dict[str, RunResult]] = {}
     files: list[Path] = []
-    for i, case in enumerate(CASES, start=1):
-        s0 = specs[case][0]
-        say(f"[{i}/{len(CASES)}] {case}: simulating ADRAC, ADRC, AC in one batched call "
-            f"({s0.n_samples * s0.Ts:g} s, {s0.n_samples} samples each; includes compilation)")
+
+    def save_case(case: str) -> list[Path]:
+        """Files and figures of one case; runs on the writer thread while the next case simulates."""
+        written: list[Path] = []
         t0 = time.perf_counter()
-        results = simulate_case(specs[case])
-        timings[f"{case}_simulation"] = time.perf_counter() - t0
-        say(f"      {case}: simulated in {timings[f'{case}_simulation']:.1f} s; writing its files")
-        t0 = time.perf_counter()
-        runs[case] = {}
-        for r in results:
-            runs[case][r.spec.controller] = r
-            files += write_run(r, out / case / r.spec.controller)
-            if r.status != "ok":
-                say(f"      {case}/{r.spec.controller}: FAULT {r.status} at t = {r.fault_time_s:.6g} s")
-        timings[f"{case}_writing"] = time.perf_counter() - t0
+        for c, r in runs[case].items():
+            written += write_run(r, out / case / c)
+        timings[f"{case}_files"] = time.perf_counter() - t0
+        say(f"      {case}: time series and metrics written ({timings[f'{case}_files']:.1f} s)")
+        if figures:
+            from . import plotting
+
+            t0 = time.perf_counter()
+            written += plotting.plot_case(case, {c: r.series for c, r in runs[case].items()},
+                                          {c: r.metrics for c, r in runs[case].items()}, out / "figures",
+                                          paper_figures=list(PAPER_FIGURES[case]))
+            timings[f"{case}_figures"] = time.perf_counter() - t0
+            say(f"      {case}: figures drawn ({timings[f'{case}_figures']:.1f} s)")
+        return written
+
+    # One writer thread: formatting CSV text and drawing figures is Python work, which overlaps
+    # with the next case's simulation (XLA runs without the GIL). On an interrupt the file being
+    # written is finished (each file is atomic anyway) and nothing further is started.
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="hydrolift-writer")
+    try:
+        pending = []
+        for i, case in enumerate(CASES, start=1):
+            s0 = specs[case][0]
+            say(f"[{i}/{len(CASES)}] {case}: simulating ADRAC, ADRC, AC in one batched call "
+                f"({s0.n_samples * s0.Ts:g} s, {s0.n_samples} samples each; includes compilation)")
+            t0 = time.perf_counter()
+            results = simulate_case(specs[case])
+            timings[f"{case}_simulation"] = time.perf_counter() - t0
+            runs[case] = {r.spec.controller: r for r in results}
+            say(f"      {case}: simulated in {timings[f'{case}_simulation']:.1f} s")
+            for r in results:
+                if r.status != "ok":
+                    say(f"      {case}/{r.spec.controller}: FAULT {r.status} at t = {r.fault_time_s:.6g} s")
+            pending.append(pool.submit(save_case, case))
+        for job in pending:
+            files += job.result()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
 
     rows = metrics_rows([r for rs in runs.values() for r in rs.values()])
     files.append(hio.write_metrics_csv(out / "metrics.csv", rows, METRICS_CSV_COLUMNS))
     claims = check_claims({case: {c: r.metrics for c, r in rs.items()} for case, rs in runs.items()})
-
-    if figures:
-        from . import plotting
-
-        t0 = time.perf_counter()
-        for case in CASES:
-            say(f"      figures of {case}")
-            files += plotting.plot_case(case, {c: r.series for c, r in runs[case].items()},
-                                        {c: r.metrics for c, r in runs[case].items()}, out / "figures",
-                                        paper_figures=list(PAPER_FIGURES[case]))
-        timings["figures"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_start
-    rep = Reproduction(out, runs, claims, timings, files, float(duration_scale))
+    rep = Reproduction(out, runs, claims, timings, files, float(duration_scale), figures)
     rep.files.append(hio.write_text(out / "report.md", report_markdown(rep)))
     say(f"      report written: {out / 'report.md'}")
     return rep

@@ -1,0 +1,371 @@
+"""Tests of the ``hydrolift`` command line and of the files ``simulate`` writes.
+
+One short run (Case 1, ADRAC, 2 s = 4000 samples) is simulated once per session; the other
+successful runs reuse its compiled function (same shapes, other values). Errors are checked
+in-process through :func:`hydrolift.cli.run` and, for two of them, through the installed
+entry point in a subprocess.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import tomllib
+from importlib import resources
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+import hydrolift
+from hydrolift.cli import run
+from hydrolift.io import read_timeseries_csv
+from hydrolift.plant import PlantArgs, vector_field
+from hydrolift.reference import SplineReference, case1_reference
+
+TS = 5.0e-4
+DURATION = 2.0
+N = 4000
+
+HEADER = ("t,q_ref,dq_ref,ddq_ref,dddq_ref,q,dq,P1,P2,u,x_v,theta_hat_1,theta_hat_2,theta_hat_3,theta_hat_4,"
+          "theta_hat_5,theta_hat_6,x1_hat,x2_hat,xe1_hat,x3_hat,xe2_hat")
+
+REQUIRED_KEYS = {
+    "case", "controller", "duration_s", "Ts_s", "max_abs_error_deg", "mean_abs_error_deg", "rms_error_deg",
+    "final_max_abs_error_deg", "final_rms_error_deg", "max_abs_u_V", "theta_in_bounds", "theta_true",
+    "theta_final", "status", "fault_time_s", "params", "hydrolift_version",
+}
+
+HYDROLIFT = Path(sys.executable).with_name("hydrolift")
+
+
+def shipped(name: str) -> dict:
+    return tomllib.loads(resources.files("hydrolift.data").joinpath(f"{name}.toml").read_text())
+
+
+def strict_json(path: Path):
+    return json.loads(path.read_text(), parse_constant=lambda c: pytest.fail(f"non-standard JSON constant {c}"))
+
+
+def one_error_line(err: str) -> str:
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    return lines[0]
+
+
+@pytest.fixture(scope="session")
+def sim_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sim") / "case1_adrac"
+    code = run(["simulate", "--case", "1", "--controller", "adrac", "--duration", str(DURATION), "--out", str(out)])
+    assert code == 0
+    return out
+
+
+@pytest.fixture(scope="session")
+def sim(sim_dir):
+    return read_timeseries_csv(sim_dir / "timeseries.csv"), strict_json(sim_dir / "metrics.json")
+
+
+# ------------------------------------------------------------------------------------------------
+# errors: exit 2, one line on stderr, no traceback, nothing simulated
+# ------------------------------------------------------------------------------------------------
+
+
+def _bad_toml(tmp_path):
+    text = resources.files("hydrolift.data").joinpath("paper.toml").read_text()
+    p = tmp_path / "bad_plant.toml"
+    p.write_text(text.replace("m = 10000.0", 'm = "heavy"'))
+    return p
+
+
+@pytest.mark.parametrize(
+    "args, expected",
+    [
+        (["simulate", "--case", "1", "--controller", "pid", "--out", "{tmp}/o"], "'pid' is not one of"),
+        (["simulate", "--case", "3", "--controller", "adrac", "--out", "{tmp}/o"], "--case"),
+        (["simulate", "--case", "1", "--controller", "adrac"], "Missing option '--out'"),
+        (["simulate", "--case", "1", "--controller", "adrac", "--params", "{tmp}/missing.toml", "--out", "{tmp}/o"],
+         "missing.toml"),
+        (["simulate", "--case", "1", "--controller", "adrac", "--gains", "{tmp}/missing.toml", "--out", "{tmp}/o"],
+         "--gains"),
+        (["simulate", "--case", "1", "--controller", "adrac", "--params", "papr", "--out", "{tmp}/o"], "did you mean 'paper'"),
+        (["simulate", "--case", "1", "--controller", "adrac", "--params", "{bad}", "--out", "{tmp}/o"], "plant.m = 'heavy'"),
+        (["simulate", "--case", "1", "--controller", "adrac", "--params", "{syntax}", "--out", "{tmp}/o"], "TOML syntax"),
+        (["simulate", "--case", "1", "--controller", "adrac", "--params", "paper_table1_literal", "--out", "{tmp}/o"],
+         "Ps = 2100000.0"),
+        (["simulate", "--case", "1", "--controller", "adrac", "--reference", "{tmp}/nope.csv", "--out", "{tmp}/o"], "nope.csv"),
+        (["simulate", "--case", "1", "--controller", "adrac", "--angle-unit", "deg", "--out", "{tmp}/o"], "--angle-unit"),
+        (["simulate", "--case", "1", "--controller", "adrac", "--duration", "-1", "--out", "{tmp}/o"], "duration = -1.0"),
+        (["simulate", "--case", "1", "--controller", "adrac", "--duration", "abc", "--out", "{tmp}/o"], "--duration"),
+        (["simulate", "--case", "1", "--controller", "adrac", "--substeps", "0", "--out", "{tmp}/o"], "substeps = 0"),
+        (["reproduce", "--out", "{tmp}/r", "--substeps", "0"], "substeps = 0"),
+        (["reproduce", "--out", "{tmp}/r", "--duration-scale", "2"], "--duration-scale"),
+        (["frobnicate"], "No such command"),
+    ],
+)
+def test_configuration_errors_exit_2_with_one_line(tmp_path, capsys, args, expected):
+    syntax = tmp_path / "syntax.toml"
+    syntax.write_text("[plant\nm = 1\n")
+    subs = {"tmp": str(tmp_path), "bad": str(_bad_toml(tmp_path)), "syntax": str(syntax)}
+    code = run([a.format(**subs) for a in args])
+    out, err = capsys.readouterr()
+    assert code == 2
+    line = one_error_line(err)
+    assert expected in line
+    assert not (tmp_path / "o" / "timeseries.csv").exists()
+    assert not (tmp_path / "r" / "report.md").exists()
+
+
+def load_pressure_at_rest(q: float, p: dict) -> float:
+    """P_L holding the arm at rest at q, eqs. (1)-(3) by hand."""
+    L = math.sqrt(p["L1"] ** 2 + p["L3"] ** 2 - 2 * p["L1"] * p["L3"] * math.cos(q + p["q0"]))
+    lever = p["L1"] * p["L3"] * math.sin(q + p["q0"]) / L
+    return p["m"] * p["g"] * p["L4"] * math.cos(q + p["beta0"]) / (lever * p["A1"])
+
+
+@pytest.mark.parametrize("case, worst_deg", [("1", 0.0), ("2", 10.0)])
+def test_literal_table_is_refused_before_any_simulation(tmp_path, capsys, case, worst_deg):
+    """The check covers the reference's own range: 0-45 deg (Case 1), 10-35 deg (Case 2); the
+    heaviest load is at its lowest angle."""
+    code = run(["simulate", "--case", case, "--controller", "ac", "--params", "paper_table1_literal",
+                "--out", str(tmp_path / "o")])
+    line = one_error_line(capsys.readouterr().err)
+    assert code == 2
+    PL = load_pressure_at_rest(math.radians(worst_deg), shipped("paper_table1_literal")["plant"])
+    assert "paper_table1_literal" in line and "Ps = 2100000.0" in line
+    assert f"q = {worst_deg:.1f} deg needs a load pressure of {PL:.4g} Pa" in line
+    assert not (tmp_path / "o").exists()  # checked before the output folder is even made
+
+
+@pytest.mark.parametrize(
+    "args, expected",
+    [
+        (["simulate", "--case", "1", "--controller", "pd", "--out", "o"], "'pd' is not one of"),
+        (["simulate", "--case", "1", "--controller", "adrac", "--params", "paper_table1_literal", "--out", "o"], "Ps"),
+    ],
+)
+def test_entry_point_errors(tmp_path, args, expected):
+    """The installed console script: real exit status, one stderr line, no traceback."""
+    proc = subprocess.run([str(HYDROLIFT), *args], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert expected in one_error_line(proc.stderr)
+    assert proc.stdout == ""
+
+
+def test_help_on_every_command(capsys):
+    for args in (["--help"], ["simulate", "--help"], ["reproduce", "--help"]):
+        assert run(args) == 0
+        out = capsys.readouterr().out
+        assert out.startswith("Usage: hydrolift")
+    assert run(["reproduce", "--help"]) == 0
+    assert "--duration-scale" not in capsys.readouterr().out  # hidden
+
+
+def test_existing_results_are_not_overwritten_without_force(sim_dir, capsys):
+    before = {p.name: p.read_bytes() for p in sim_dir.iterdir()}
+    code = run(["simulate", "--case", "1", "--controller", "adrac", "--duration", "2", "--out", str(sim_dir)])
+    line = one_error_line(capsys.readouterr().err)
+    assert code == 2
+    assert "already holds" in line and "--force" in line
+    assert {p.name: p.read_bytes() for p in sim_dir.iterdir()} == before
+
+
+# ------------------------------------------------------------------------------------------------
+# the CSV contract on a real run
+# ------------------------------------------------------------------------------------------------
+
+
+def test_csv_header_and_full_precision_text(sim_dir):
+    lines = (sim_dir / "timeseries.csv").read_text().splitlines()
+    assert lines[0] == HEADER
+    assert len(lines) == N + 1
+    for line in lines[1::97]:
+        cells = line.split(",")
+        assert len(cells) == 22
+        assert all(repr(float(c)) == c for c in cells)  # shortest exact text: reads back to the same float
+
+
+def test_rows_are_samples_k_ts_with_the_reference_at_t(sim):
+    d, _ = sim
+    np.testing.assert_array_equal(d["t"], np.arange(N) * TS)
+    expected = case1_reference().evaluate(np.arange(N) * TS)
+    for j, name in enumerate(("q_ref", "dq_ref", "ddq_ref", "dddq_ref")):
+        np.testing.assert_array_equal(d[name], expected[:, j])
+
+
+def test_row_0_is_the_initial_state_and_estimates(sim):
+    d, _ = sim
+    p = shipped("paper")["plant"]
+    g = shipped("adrac_paper")["gains"]
+    # eqs. (2), (3), (7), (8) by hand at q = 0, at rest
+    L = math.sqrt(p["L1"] ** 2 + p["L3"] ** 2 - 2 * p["L1"] * p["L3"] * math.cos(p["q0"]))
+    lever = p["L1"] * p["L3"] * math.sin(p["q0"]) / L
+    PL = p["m"] * p["g"] * p["L4"] * math.cos(p["beta0"]) / (lever * p["A1"])
+    Ac = p["A2"] / p["A1"]
+    P1, P2 = (Ac * p["Ps"] + PL) / (1 + Ac), (p["Ps"] - PL) / (1 + Ac)
+    assert d["q"][0] == 0.0 and d["dq"][0] == 0.0
+    assert d["P1"][0] == pytest.approx(P1, rel=1e-13) and d["P2"][0] == pytest.approx(P2, rel=1e-13)
+    # the estimates that computed u_0: theta_hat(0) and observers started at the measured state
+    assert [d[f"theta_hat_{i}"][0] for i in range(1, 7)] == g["theta_hat0"]
+    assert d["x1_hat"][0] == 0.0 and d["x2_hat"][0] == 0.0 and d["xe1_hat"][0] == 0.0 and d["xe2_hat"][0] == 0.0
+    assert d["x3_hat"][0] == pytest.approx(p["A1"] * (P1 - Ac * P2) / p["J"], rel=1e-12)
+
+
+def test_x_v_is_the_dead_zone_of_u(sim):
+    d, _ = sim
+    u = d["u"]
+    expected = np.where(u >= 1.0, u - 1.0, np.where(u <= -1.0, u + 1.0, 0.0))  # eq. (56)
+    np.testing.assert_array_equal(d["x_v"], expected)
+    assert (d["x_v"] == 0).any() and (d["x_v"] != 0).any()
+
+
+def test_the_u_of_row_k_takes_the_state_of_row_k_to_row_k_plus_1(sim):
+    """Integrate the plant from row k with row k's x_v held over [t_k, t_k + Ts] (an
+    independent high-order solver): that must land on row k+1; row k-1's or k+1's x_v must not."""
+    d, _ = sim
+    ps = hydrolift.load_plant_set("paper")
+    f = jax.jit(lambda t, x, xv: vector_field(t, x, PlantArgs(xv, ps.plant, ps.disturbance)))
+    X = np.column_stack([d["q"], d["dq"], d["P1"], d["P2"]])
+    xv = d["x_v"]
+    changing = np.flatnonzero((np.abs(np.diff(xv))[:-1] > 1e-3) & (np.abs(np.diff(xv))[1:] > 1e-3)) + 1
+    rows = changing[np.argsort(-np.abs(np.diff(xv))[changing])][:8]
+    assert len(rows) >= 4
+
+    def landing(k, opening):
+        sol = solve_ivp(lambda t, x: np.asarray(f(t, x, opening)), (d["t"][k], d["t"][k] + TS), X[k],
+                        method="DOP853", rtol=1e-12, atol=[1e-14, 1e-12, 1e-3, 1e-3])
+        step = np.abs(X[k + 1] - X[k])[2:]
+        return np.max(np.abs(sol.y[2:, -1] - X[k + 1, 2:]) / step)  # pressure error / pressure change
+
+    for k in rows:
+        right = landing(k, xv[k])
+        assert right < 1e-5, (k, right)
+        assert landing(k, xv[k - 1]) > 100 * right + 1e-4
+        assert landing(k, xv[k + 1]) > 100 * right + 1e-4
+
+
+# ------------------------------------------------------------------------------------------------
+# metrics.json of a real run
+# ------------------------------------------------------------------------------------------------
+
+
+def test_metrics_json_keys_and_values_recomputed_from_the_csv(sim):
+    d, m = sim
+    assert REQUIRED_KEYS <= set(m)
+    assert m["case"] == "case1" and m["controller"] == "adrac" and m["status"] == "ok" and m["fault_time_s"] is None
+    assert m["duration_s"] == DURATION and m["Ts_s"] == TS and m["hydrolift_version"] == hydrolift.__version__
+    e = np.degrees(d["q"] - d["q_ref"])
+    assert m["max_abs_error_deg"] == pytest.approx(np.max(np.abs(e)), rel=1e-12)
+    assert m["mean_abs_error_deg"] == pytest.approx(np.mean(np.abs(e)), rel=1e-12)
+    assert m["rms_error_deg"] == pytest.approx(np.sqrt(np.mean(e ** 2)), rel=1e-12)
+    last = e[N - N // 4:]
+    assert m["final_max_abs_error_deg"] == pytest.approx(np.max(np.abs(last)), rel=1e-12)
+    assert m["final_rms_error_deg"] == pytest.approx(np.sqrt(np.mean(last ** 2)), rel=1e-12)
+    assert m["max_abs_u_V"] == pytest.approx(np.max(np.abs(d["u"])), rel=1e-15)
+    p = shipped("paper")["plant"]
+    true = [p["m"] / p["J"], p["B"] / p["J"], p["Af"] / p["J"], p["beta_e"] * p["kt"] / p["J"],
+            p["beta_e"] / p["J"], p["beta_e"] * p["Ct"] / p["J"]]
+    assert m["theta_true"] == pytest.approx(true, rel=1e-15)
+    g = shipped("adrac_paper")["gains"]
+    lo, hi = np.array(g["theta_min"]), np.array(g["theta_max"])
+    theta = np.column_stack([d[f"theta_hat_{i}"] for i in range(1, 7)])
+    assert m["theta_in_bounds"] == bool(np.all((theta >= lo) & (theta <= hi)))
+    crossings = int(np.count_nonzero(np.diff(np.sign(d["x_v"])) != 0))
+    assert m["dead_zone_crossings"] == crossings
+
+
+def test_params_record_everything_needed_to_repeat_the_run(sim):
+    _, m = sim
+    p = m["params"]
+    toml = shipped("paper")
+    for table in ("plant", "valve", "disturbance"):
+        for key, value in toml[table].items():
+            assert p[table][key] == value, (table, key)
+    for key, value in shipped("adrac_paper")["gains"].items():
+        assert p["gains"][key] == value, key
+    assert p["controller"]["gains_used"]["Gamma"] == shipped("adrac_paper")["gains"]["Gamma"]
+    sim_ = p["simulation"]
+    assert sim_["Ts_s"] == TS and sim_["substeps"] == 4 and sim_["n_samples"] == N
+    assert p["reference"]["kind"] == "SmoothMove" and p["reference"]["q_end_rad"] == math.radians(45.0)
+    assert set(p["limits"]) == {"q_min", "q_max", "pressure_margin", "u_max"}
+
+
+# ------------------------------------------------------------------------------------------------
+# other successful and faulted runs (same compiled function)
+# ------------------------------------------------------------------------------------------------
+
+
+def test_reference_csv_replaces_the_case_reference(tmp_path, capsys, sim):
+    csv = tmp_path / "lift.csv"
+    csv.write_text("# a slow 5 degree lift\nt_s,q_deg\n0,2\n0.4,2\n0.8,3\n1.2,5\n1.6,6.5\n2.0,7\n")
+    out = tmp_path / "o"
+    code = run(["simulate", "--case", "2", "--controller", "adrc", "--reference", str(csv), "--out", str(out)])
+    assert code == 0
+    d = read_timeseries_csv(out / "timeseries.csv")
+    m = strict_json(out / "metrics.json")
+    assert m["case"] == "case2" and m["controller"] == "adrc" and m["duration_s"] == 2.0  # the CSV's last sample
+    np.testing.assert_array_equal(d["q_ref"], SplineReference.from_csv(csv).evaluate(np.arange(N) * TS)[:, 0])
+    ref = m["params"]["reference"]
+    assert ref["kind"] == "SplineReference" and ref["file_angle_unit"] == "deg"
+    assert ref["q_samples_rad"] == pytest.approx(np.radians([2, 2, 3, 5, 6.5, 7]).tolist(), rel=1e-15)
+    assert m["params"]["controller"]["gains_used"]["Gamma"] == [0.0] * 6  # ADRC
+    assert "status ok" in capsys.readouterr().out
+
+
+def test_a_reference_outside_the_cylinder_reach_is_refused(tmp_path, capsys):
+    # the same lift from 0 deg: the quintic spline undershoots 0 slightly, where the piston of the
+    # shipped geometry would retract past its stop (stroke < 0)
+    csv = tmp_path / "low.csv"
+    csv.write_text("t_s,q_deg\n0,0\n0.4,0\n0.8,1\n1.2,3\n1.6,4.5\n2.0,5\n")
+    code = run(["simulate", "--case", "1", "--controller", "adrac", "--reference", str(csv), "--out", str(tmp_path / "o")])
+    line = one_error_line(capsys.readouterr().err)
+    assert code == 2 and "low.csv" in line and "reach" in line
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_faulted_run_exits_3_and_still_writes_its_files(tmp_path, capsys):
+    # theta_hat0_4 = 1e-6 (400 times below the paper's): eq. (40) divides by it, |u(0)| >> u_max = 100 V
+    text = resources.files("hydrolift.data").joinpath("adrac_paper.toml").read_text()
+    gains = tmp_path / "weak.toml"
+    gains.write_text(text.replace("theta_hat0 = [0.05, 0.0, 0.0, 4.0e-4,", "theta_hat0 = [0.05, 0.0, 0.0, 1.0e-6,"))
+    out = tmp_path / "o"
+    code = run(["simulate", "--case", "1", "--controller", "adrac", "--gains", str(gains), "--duration", "2", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 3
+    fault_lines = [ln for ln in err.splitlines() if "fault:" in ln]
+    assert len(fault_lines) == 1 and "u_out_of_bound" in fault_lines[0] and "t = 0 s" in fault_lines[0]
+    m = strict_json(out / "metrics.json")
+    assert m["status"] == "u_out_of_bound" and m["fault_time_s"] == 0.0
+    assert m["max_abs_error_deg"] is None and m["rms_error_deg"] is None and m["theta_final"] is None
+    assert m["pre_fault"]["rows"] == 0
+    d = read_timeseries_csv(out / "timeseries.csv")
+    assert abs(d["u"][0]) > 100.0
+
+
+def test_an_interrupted_write_leaves_the_previous_results(sim_dir, tmp_path, capsys, monkeypatch):
+    import shutil
+
+    import hydrolift.io as hio
+
+    out = tmp_path / "copy"
+    shutil.copytree(sim_dir, out)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    calls = {"n": 0}
+    real = hio._format_rows
+
+    def crash(block):
+        calls["n"] += 1
+        if calls["n"] == 1:
+            raise KeyboardInterrupt  # Ctrl-C while the first rows are being written
+        return real(block)
+
+    monkeypatch.setattr(hio, "_format_rows", crash)
+    code = run(["simulate", "--case", "1", "--controller", "ac", "--duration", "2", "--out", str(out), "--force"])
+    assert code == 130
+    assert "interrupted" in one_error_line(capsys.readouterr().err.splitlines()[-1])
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # old files intact, no temporary left

@@ -1,0 +1,289 @@
+"""Tests of hydrolift.reproduce: the claims check on synthetic metrics, the reference hold, the
+output-folder rule, the figures of a faulted run, and one short real reproduction (both cases
+shortened to 5 %: 2 s and 4 s) through the command line.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import math
+
+import numpy as np
+import pytest
+
+import hydrolift
+from hydrolift.cli import run
+from hydrolift.errors import ConfigError
+from hydrolift.io import read_metrics_csv, read_timeseries_csv
+from hydrolift.reference import case1_reference, case2_reference
+from hydrolift.reproduce import (
+    RunSpec,
+    check_claims,
+    check_output_folder,
+    reference_table,
+    simulate_run,
+)
+
+REQUIRED_KEYS = {
+    "case", "controller", "duration_s", "Ts_s", "max_abs_error_deg", "mean_abs_error_deg", "rms_error_deg",
+    "final_max_abs_error_deg", "final_rms_error_deg", "max_abs_u_V", "theta_in_bounds", "theta_true",
+    "theta_final", "status", "fault_time_s", "params", "hydrolift_version",
+}
+CONTROLLERS = ("adrac", "adrc", "ac")
+FIGURE_NAMES = ("a_tracking", "b_errors", "c_theta_1_3", "d_theta_4_6", "e_disturbances", "f_input")
+
+
+# ------------------------------------------------------------------------------------------------
+# the claims check on synthetic metrics
+# ------------------------------------------------------------------------------------------------
+
+
+def record(max_e, mean_e, rms_e, *, status="ok", fault_time=None, rel=None, in_bounds=True, dz=None):
+    return {
+        "max_abs_error_deg": max_e, "mean_abs_error_deg": mean_e, "rms_error_deg": rms_e,
+        "status": status, "fault_time_s": fault_time,
+        "theta_true": [1.0] * 6, "theta_final": [1.0] * 6,
+        "theta_rel_error": [0.01] * 6 if rel is None else rel, "theta_initial_rel_error": [0.5] * 6,
+        "theta_in_bounds": in_bounds,
+        "dead_zone_error_jump": dz or {"window_s": 0.1, "crossings": 10, "n_episodes": 3, "median_ratio": 4.0,
+                                       "max_ratio": 9.0, "median_jump_deg": 0.01, "max_jump_deg": 0.02,
+                                       "control_median_ratio": 1.0, "control_p95_ratio": 1.2,
+                                       "episodes": [{"ratio": 4.0, "t_start_s": 1.0}, {"ratio": 0.5, "t_start_s": 5.0},
+                                                    {"ratio": 9.0, "t_start_s": 7.5}]},
+    }
+
+
+def good_case():
+    return {"adrac": record(0.01, 0.005, 0.006), "adrc": record(0.02, 0.008, 0.009), "ac": record(0.05, 0.02, 0.03)}
+
+
+def by_id(claims, case, cid):
+    [c] = [c for c in claims if c["case"] == case and c["id"] == cid]
+    return c
+
+
+def test_order_holds_in_both_cases():
+    claims = check_claims({"case1": good_case(), "case2": good_case()})
+    order = [c for c in claims if c["claim"] == 1]
+    assert len(order) == 6  # 2 cases x (max, mean, RMS)
+    assert all(c["verdict"] == "CONFIRMED" for c in order)
+    c = by_id(claims, "case1", "error_order.mean_abs_error_deg")
+    assert c["numbers"] == {"adrac": 0.005, "adrc": 0.008, "ac": 0.02}
+    assert "0.005 < ADRC 0.008 < AC 0.02" in c["summary"]
+
+
+def test_order_fails_where_it_fails_and_the_numbers_are_shown():
+    bad = good_case()
+    bad["adrac"]["mean_abs_error_deg"] = 0.0081  # ADRAC worse than ADRC on the mean only
+    bad["adrc"]["rms_error_deg"] = 0.03  # ADRC ties AC on RMS: not strictly less
+    claims = check_claims({"case1": good_case(), "case2": bad})
+    assert by_id(claims, "case2", "error_order.max_abs_error_deg")["verdict"] == "CONFIRMED"
+    mean = by_id(claims, "case2", "error_order.mean_abs_error_deg")
+    assert mean["verdict"] == "FAILED" and "ADRAC 0.0081 > ADRC 0.008" in mean["summary"]
+    rms = by_id(claims, "case2", "error_order.rms_error_deg")
+    assert rms["verdict"] == "FAILED" and "ADRC 0.03 = AC 0.03" in rms["summary"]
+    assert all(c["verdict"] == "CONFIRMED" for c in claims if c["case"] == "case1" and c["claim"] == 1)
+
+
+def test_a_faulted_run_counts_as_the_worst():
+    runs = good_case()
+    runs["ac"] = record(None, None, None, status="pressure_out_of_range", fault_time=3.25)
+    claims = check_claims({"case1": runs})
+    c = by_id(claims, "case1", "error_order.max_abs_error_deg")
+    assert c["verdict"] == "CONFIRMED" and "AC faulted (pressure_out_of_range at t = 3.25 s)" in c["summary"]
+    runs = good_case()
+    runs["adrac"] = record(None, None, None, status="nonfinite", fault_time=1.0)
+    claims = check_claims({"case1": runs})
+    assert all(c["verdict"] == "FAILED" for c in claims if c["claim"] in (1, 3))
+
+
+def test_dead_zone_claim():
+    runs = good_case()
+    c = by_id(check_claims({"case1": runs}), "case1", "dead_zone_jump")
+    assert c["verdict"] == "CONFIRMED"  # median 4.0 > 1.2
+    assert "2 of 3 episodes above it, the largest ratio 9 at t = 7.5 s" in c["summary"]
+    runs["adrac"]["dead_zone_error_jump"]["median_ratio"] = 1.1
+    runs["adrac"]["dead_zone_window_sensitivity"] = [
+        {"window_s": 0.05, "n_episodes": 5, "median_ratio": 0.9, "control_p95_ratio": 1.1, "jump": False},
+        {"window_s": 0.1, "n_episodes": 3, "median_ratio": 1.1, "control_p95_ratio": 1.2, "jump": False},
+        {"window_s": 0.2, "n_episodes": 2, "median_ratio": 3.0, "control_p95_ratio": 1.5, "jump": True},
+    ]
+    c = by_id(check_claims({"case1": runs}), "case1", "dead_zone_jump")
+    assert c["verdict"] == "FAILED" and "median 1.1 vs 1.2 (95th percentile)" in c["summary"]
+    assert c["summary"].endswith("other windows: 0.05 s no jump (0.9 vs 1.1), 0.2 s jump (3 vs 1.5)")
+    runs["adrac"]["dead_zone_error_jump"].update(n_episodes=0, median_ratio=None)
+    assert by_id(check_claims({"case1": runs}), "case1", "dead_zone_jump")["verdict"] == "UNDETERMINED"
+
+
+def test_convergence_claim():
+    runs = good_case()
+    assert by_id(check_claims({"case1": runs}), "case1", "theta_convergence")["verdict"] == "CONFIRMED"
+    runs["adrac"]["theta_rel_error"] = [0.01, 0.5, 0.02, 0.0, 0.1, 0.09]  # theta2 off; 0.1 is on the tolerance
+    c = by_id(check_claims({"case1": runs}), "case1", "theta_convergence")
+    assert c["verdict"] == "FAILED" and c["numbers"]["converged"] == [True, False, True, True, True, True]
+    assert "theta2 NO (50 %)" in c["summary"]
+    runs = good_case()
+    runs["adrac"]["theta_in_bounds"] = False
+    assert by_id(check_claims({"case1": runs}), "case1", "theta_convergence")["verdict"] == "FAILED"
+
+
+# ------------------------------------------------------------------------------------------------
+# building blocks
+# ------------------------------------------------------------------------------------------------
+
+
+def test_reference_holds_its_last_value_past_its_duration():
+    ref = case2_reference()  # 80 s; at t = 80 s: 22.5 - 12.5 cos(4 pi) = 10 deg
+    table = reference_table(ref, 81.0, 0.5)
+    t = np.arange(162) * 0.5
+    np.testing.assert_array_equal(table[t <= 80.0], ref.evaluate(t[t <= 80.0]))
+    after = table[t > 80.0]
+    assert np.all(after[:, 0] == ref.evaluate([80.0])[0, 0])
+    assert after[0, 0] == pytest.approx(math.radians(10.0), abs=1e-15)
+    assert np.all(after[:, 1:] == 0.0)
+    short = reference_table(case1_reference(), 2.0, 5e-4)  # shortening keeps the start of the reference
+    assert short.shape == (4000, 4)
+
+
+def test_output_folder_rule(tmp_path):
+    out = tmp_path / "res"
+    assert check_output_folder(out, ("metrics.json",), force=False) == out and out.is_dir()
+    (out / "metrics.json").write_text("{}")
+    (out / "notes.txt").write_text("mine")  # other files do not count as results
+    with pytest.raises(ConfigError) as err:
+        check_output_folder(out, ("timeseries.csv", "metrics.json"), force=False)
+    assert "already holds metrics.json" in str(err.value) and "--force" in str(err.value)
+    check_output_folder(out, ("timeseries.csv", "metrics.json"), force=True)
+    (tmp_path / "file").write_text("")
+    with pytest.raises(ConfigError, match="existing file"):
+        check_output_folder(tmp_path / "file", ("x",), force=True)
+
+
+def test_figures_of_a_faulted_run_stop_at_the_fault():
+    from hydrolift.plotting import draw_case, visible_rows
+
+    n = 400
+    t = np.arange(n) * 0.01
+    cols = {c: np.sin(t + i) for i, c in enumerate(
+        "q_ref dq_ref ddq_ref dddq_ref q dq P1 P2 u x_v x1_hat x2_hat xe1_hat x3_hat xe2_hat "
+        "xe1_true xe2_true theta_hat_1 theta_hat_2 theta_hat_3 theta_hat_4 theta_hat_5 theta_hat_6".split())}
+    cols["t"] = t
+    ok = {"status": "ok", "fault_time_s": None, "theta_true": [0.5] * 6, "params": {"valve": {"b_r": 1.0, "b_l": 1.0}}}
+    bad = dict(ok, status="nonfinite", fault_time_s=2.5)
+    series = {"adrac": cols, "adrc": cols, "ac": cols}
+    assert visible_rows(cols, bad).sum() == 250 and visible_rows(cols, ok).all()
+    figs = draw_case("case1", series, {"adrac": bad, "adrc": ok, "ac": ok}, paper_figures=range(3, 9))
+    assert [b for b, _ in figs] == [f"case1_{n}" for n in FIGURE_NAMES]
+    for base, fig in figs:
+        for ax in fig.axes:
+            assert ax.get_xlabel() in ("", "time t (s)") and ax.get_ylabel()  # every axis says what it shows
+            fault_lines = [ln for ln in ax.get_lines() if "fault" in str(ln.get_label())]
+            assert len(fault_lines) == 1 and "nonfinite at t = 2.5 s" in fault_lines[0].get_label()
+            for ln in ax.get_lines():
+                label = str(ln.get_label())
+                x = np.asarray(ln.get_xdata(), dtype=float)
+                if "ADRAC" in label and "fault" not in label:
+                    assert x.max() < 2.5, (base, label)  # nothing drawn after the fault
+            if base.endswith("b_errors"):
+                others = [ln for ln in ax.get_lines() if str(ln.get_label()) in ("ADRC", "AC")]
+                assert len(others) == 2 and all(np.max(ln.get_xdata()) > 3.9 for ln in others)
+
+
+# ------------------------------------------------------------------------------------------------
+# a short real reproduction
+# ------------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="session")
+def repro(tmp_path_factory):
+    out = tmp_path_factory.mktemp("repro") / "r"
+    stdout, stderr = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+        code = run(["reproduce", "--out", str(out), "--duration-scale", "0.05"])
+    return out, code, stdout.getvalue(), stderr.getvalue()
+
+
+def test_reproduce_writes_every_file_of_the_contract(repro):
+    out, code, stdout, stderr = repro
+    assert code in (0, 3), stderr
+    for case in ("case1", "case2"):
+        for c in CONTROLLERS:
+            assert (out / case / c / "timeseries.csv").is_file()
+            assert (out / case / c / "metrics.json").is_file()
+        for name in FIGURE_NAMES:
+            assert (out / "figures" / f"{case}_{name}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+            assert (out / "figures" / f"{case}_{name}.pdf").read_bytes()[:5] == b"%PDF-"
+    assert (out / "metrics.csv").is_file() and (out / "report.md").is_file()
+    assert not [p for p in out.rglob(".*")]  # no temporary file left behind
+    assert "[1/2] case1" in stderr and "[2/2] case2" in stderr  # progress on stderr
+
+
+def test_reproduce_metrics_files_agree_with_the_time_series(repro):
+    out, code, _, _ = repro
+    rows = {(r["case"], r["controller"]): r for r in read_metrics_csv(out / "metrics.csv")}
+    assert len(rows) == 6
+    for case, seconds in (("case1", 2.0), ("case2", 4.0)):
+        for c in CONTROLLERS:
+            m = json.loads((out / case / c / "metrics.json").read_text(),
+                           parse_constant=lambda k: pytest.fail(f"JSON constant {k}"))
+            assert REQUIRED_KEYS <= set(m)
+            assert m["case"] == case and m["controller"] == c and m["duration_s"] == seconds
+            d = read_timeseries_csv(out / case / c / "timeseries.csv")
+            assert d["t"].size == round(seconds / 5e-4)
+            row = rows[(case, c)]
+            assert row["status"] == m["status"]
+            if m["status"] == "ok":
+                e = np.degrees(d["q"] - d["q_ref"])
+                assert m["max_abs_error_deg"] == pytest.approx(np.max(np.abs(e)), rel=1e-12)
+                assert float(row["rms_error_deg"]) == m["rms_error_deg"] == pytest.approx(np.sqrt(np.mean(e ** 2)), rel=1e-12)
+            gains_used = m["params"]["controller"]["gains_used"]
+            assert (gains_used["Gamma"] == [0.0] * 6) == (c == "adrc")
+            assert (gains_used["omega_o1"] == 0.0 and gains_used["omega_o2"] == 0.0) == (c == "ac")
+
+
+def test_batched_runs_equal_single_runs(repro):
+    """Each row of the vmapped batch is the named controller's run, as a single run gives it."""
+    out, _, _, _ = repro
+    ps, gains = hydrolift.load_plant_set("paper"), hydrolift.load_gains("adrac_paper")
+    for c in ("adrac", "ac"):
+        single = simulate_run(RunSpec("case1", c, ps, gains, case1_reference(), 2.0)).series
+        batch = read_timeseries_csv(out / "case1" / c / "timeseries.csv")
+        for name in ("q", "P1", "u", "theta_hat_2", "xe1_hat"):
+            np.testing.assert_allclose(batch[name], single[name], rtol=1e-9, atol=1e-12 * np.max(np.abs(single[name])),
+                                       err_msg=f"{c}: {name}")
+
+
+def test_reproduce_claims_match_the_numbers_and_are_reported(repro):
+    out, _, stdout, _ = repro
+    rows = {(r["case"], r["controller"]): r for r in read_metrics_csv(out / "metrics.csv")}
+    metrics = {case: {c: json.loads((out / case / c / "metrics.json").read_text()) for c in CONTROLLERS}
+               for case in ("case1", "case2")}
+    claims = check_claims(metrics)
+    report = (out / "report.md").read_text()
+    for case in ("case1", "case2"):
+        for metric in ("max_abs_error_deg", "mean_abs_error_deg", "rms_error_deg"):
+            vals = [float(rows[(case, c)][metric]) if rows[(case, c)][metric] else math.inf for c in CONTROLLERS]
+            expected = "CONFIRMED" if vals[0] < vals[1] < vals[2] else "FAILED"
+            assert by_id(claims, case, f"error_order.{metric}")["verdict"] == expected
+    for c in claims:
+        assert c["verdict"] in ("CONFIRMED", "FAILED", "UNDETERMINED")
+        line = next(ln for ln in stdout.splitlines() if ln.startswith(f"{c['claim']}  {c['case']}") and c["title"] in ln)
+        assert c["verdict"] in line  # the same verdicts on the terminal ...
+        assert f"| {c['verdict']} |" in report  # ... and in the report
+    # the report's figures are relative links to files that exist
+    links = [ln.split("](")[1].split(")")[0] for ln in report.splitlines() if "](figures/" in ln]
+    assert len(links) == 24 and all((out / link).is_file() for link in links)
+    assert "Shortened run" in report
+
+
+def test_reproduce_refuses_to_overwrite_without_force(repro):
+    out, _, _, _ = repro
+    before = (out / "report.md").read_bytes()
+    stderr = io.StringIO()
+    with contextlib.redirect_stderr(stderr), contextlib.redirect_stdout(io.StringIO()):
+        code = run(["reproduce", "--out", str(out), "--duration-scale", "0.05"])
+    lines = [ln for ln in stderr.getvalue().splitlines() if ln.strip()]
+    assert code == 2 and len(lines) == 1 and "--force" in lines[0] and "report.md" in lines[0]
+    assert (out / "report.md").read_bytes() == before
