@@ -21,7 +21,9 @@ HI = np.asarray(GAINS.theta_max)
 GAMMA = np.asarray(GAINS.Gamma)
 
 _unit = st.floats(0.0, 1.0)
-_tau = st.floats(-1e12, 1e12, allow_nan=False)
+# |tau| below 1e-100 would make Ts Gamma tau underflow to subnormals, where no round-off
+# allowance is meaningful; zero is kept.
+_tau = st.floats(-1e12, 1e12, allow_nan=False).filter(lambda x: x == 0.0 or abs(x) > 1e-100)
 
 
 @settings(max_examples=300, deadline=None)

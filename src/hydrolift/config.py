@@ -5,6 +5,13 @@ omitted or written ``[disturbance] none = true`` for no disturbance); a gain set
 ``[gains]`` table. Both may carry a top-level ``name``. Everything loads through the same
 validation as the constructors of :mod:`hydrolift.params`, and every problem raises
 :class:`~hydrolift.errors.ConfigError` naming the file and the field.
+
+A scalar value is a plain number in the field's SI unit or a string with a unit
+(``Ps = "210 bar"``, ``q0 = "15.17 deg"``, ``omega_o1 = "200 rad/s"``), converted to SI by
+:mod:`hydrolift.units`; the vectors of a gain set are lists of plain numbers. Checks that need
+the angle range of a run (cylinder reach, feasibility, observer discretisation at Ts) are in
+:mod:`hydrolift.validation` (:func:`~hydrolift.validation.validate_run`). The format and every
+rule are in docs/configuration.md.
 """
 
 from __future__ import annotations
@@ -62,6 +69,10 @@ def read_toml(text: str, source: str) -> dict[str, Any]:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ConfigError("TOML syntax", str(err), "a valid TOML document", source) from None
+    except ValueError as err:  # e.g. an integer literal of more than 4300 digits
+        raise ConfigError("TOML syntax", str(err), "a valid TOML document with numbers of reasonable size", source) from None
+    except RecursionError:
+        raise ConfigError("TOML syntax", "arrays or tables nested too deeply", "a valid TOML document", source) from None
 
 
 def _check_top(data: dict, allowed: tuple[str, ...], source: str) -> None:

@@ -21,6 +21,7 @@ import jax
 import numpy as np
 
 from .errors import ConfigError, closest_name
+from .units import accepted_units, to_si
 
 __all__ = [
     "PlantParams",
@@ -78,7 +79,13 @@ def _check_fields(obj) -> None:
         if not _is_concrete(value):
             return  # built inside a transformation: nothing to check
         meta = f.metadata
-        arr = np.asarray(value)
+        if isinstance(value, (tuple, list)) and not _is_vector_field(f):
+            # a tuple is a pytree node, not a leaf: accepted here it would break jit/vmap later
+            raise ConfigError(f.name, value, f"a single number in {meta.get('unit', 'SI units')}, not a list")
+        try:
+            arr = np.asarray(value)
+        except (TypeError, ValueError, OverflowError):  # ragged lists and the like
+            raise ConfigError(f.name, value, f"a number in {meta.get('unit', '')}".rstrip()) from None
         if arr.dtype == bool or arr.dtype.kind not in "iuf":
             raise ConfigError(f.name, value, f"a number in {meta.get('unit', '')}".rstrip())
         if not np.all(np.isfinite(arr)):
@@ -98,7 +105,11 @@ def from_mapping(cls, data: Mapping[str, Any], *, source: str | None = None, sec
     """Build ``cls`` from a mapping (a TOML table), with the project's validation.
 
     Unknown keys are rejected with the nearest valid name; missing keys are rejected unless the
-    field has a default. Numbers may be written as integers or floats; lists become tuples.
+    field has a default. A scalar may be an integer or a float in the field's SI unit, or a
+    string with a unit (``"210 bar"``, converted by :func:`hydrolift.units.to_si`); a vector
+    field (annotated ``tuple``) is a non-empty list of plain numbers and becomes a tuple. Every
+    problem raises one :class:`ConfigError` naming ``source``, the field, the value and what is
+    valid.
     """
     prefix = f"{section}." if section else ""
     if not isinstance(data, Mapping):
@@ -114,12 +125,7 @@ def from_mapping(cls, data: Mapping[str, Any], *, source: str | None = None, sec
     kwargs = {}
     for f in dataclasses.fields(cls):
         if f.name in data:
-            value = data[f.name]
-            if isinstance(value, list):
-                value = tuple(value)
-            if isinstance(value, bool) or not _is_number_or_numbers(value):
-                raise ConfigError(f"{prefix}{f.name}", value, f"a number in {f.metadata.get('unit', 'SI units')}", source)
-            kwargs[f.name] = _as_float(value)
+            kwargs[f.name] = _convert(f, data[f.name], f"{prefix}{f.name}", source)
         elif f.default is dataclasses.MISSING and not partial:
             raise ConfigError(f"{prefix}{f.name}", None, f"a value in {f.metadata.get('unit', 'SI units')} (the key is missing)", source)
     try:
@@ -128,16 +134,37 @@ def from_mapping(cls, data: Mapping[str, Any], *, source: str | None = None, sec
         raise ConfigError(f"{prefix}{err.field}", err.value, err.valid, source) from None
 
 
-def _is_number_or_numbers(value) -> bool:
-    if isinstance(value, tuple):
-        return len(value) > 0 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
-    return isinstance(value, (int, float, np.floating, np.integer))
+def _is_vector_field(f) -> bool:
+    """Whether a dataclass field holds a vector (annotated ``tuple``): a TOML list of numbers."""
+    return f.type in ("tuple", tuple) or getattr(f.type, "__origin__", None) is tuple
 
 
-def _as_float(value):
-    if isinstance(value, tuple):
-        return tuple(float(v) for v in value)
-    return float(value)
+def _convert(f, value, name: str, source: str | None):
+    """A TOML value of field ``f`` as a float (or a tuple of floats), in the field's SI unit.
+
+    Scalars may be plain numbers (SI) or strings with a unit (``"210 bar"``, see
+    :mod:`hydrolift.units`); vectors are non-empty lists of plain numbers.
+    """
+    unit = f.metadata.get("unit", "SI units")
+    if _is_vector_field(f):
+        if not isinstance(value, (list, tuple)) or len(value) == 0:
+            raise ConfigError(name, value, f"a list of numbers (in {unit})", source)
+        out = []
+        for i, v in enumerate(value):
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)):
+                raise ConfigError(f"{name}[{i}]", v, f"a number (in {unit}): vectors are lists of plain numbers", source)
+            out.append(to_si(v.item() if isinstance(v, (np.floating, np.integer)) else v, unit, field=f"{name}[{i}]", source=source))
+        return tuple(out)
+    if isinstance(value, (list, tuple)):
+        raise ConfigError(name, value, f"a single number in {unit}, not a list", source)
+    if isinstance(value, Mapping):
+        raise ConfigError(name, "[table]" if not value else dict(value), f"a single number in {unit}, not a table", source)
+    if isinstance(value, (np.floating, np.integer)):
+        value = value.item()
+    if isinstance(value, bool) or not isinstance(value, (int, float, str)):
+        units = ", ".join(accepted_units(unit))
+        raise ConfigError(name, value, f"a number in {unit}, or a string '<number> <unit>' with a unit in: {units}", source)
+    return to_si(value, unit, field=name, source=source)
 
 
 def stack(items):
@@ -193,6 +220,13 @@ class PlantParams:
         # eq. (2) needs L = |O1'O2| > 0 for every angle, i.e. L1 != L3 or q + q0 != 0 mod 2 pi.
         if abs(self.L1 - self.L3) < 1e-12:
             raise ConfigError("L3", self.L3, f"a length different from L1 = {self.L1:g} m (else the cylinder length of eq. (2) reaches zero at q = -q0)")
+        # eq. (2): L = |O1'O2| <= L1 + L3 at every angle, so x_p = L - L2 >= 0 needs L2 < L1 + L3.
+        if self.L2 >= self.L1 + self.L3:
+            raise ConfigError(
+                "L2", self.L2,
+                f"a closed cylinder length below L1 + L3 = {self.L1 + self.L3:g} m, the longest the cylinder of eq. (2) "
+                "can be (with L2 >= L1 + L3 the stroke x_p = L - L2 is negative at every angle: the triangle cannot close)",
+            )
 
     def replace(self, **changes) -> "PlantParams":
         """A copy with some fields changed (validated)."""
@@ -281,11 +315,12 @@ class SimulationSettings:
     def __post_init__(self):
         for name in ("Ts", "duration"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)) \
+                    or not math.isfinite(value) or value <= 0:
                 raise ConfigError(name, value, "a positive number of seconds")
         for name in ("substeps", "log_every"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise ConfigError(name, value, "a whole number >= 1")
         if self.duration < self.Ts:
             raise ConfigError("duration", self.duration, f"at least one sample time Ts = {self.Ts:g} s")
