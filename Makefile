@@ -23,7 +23,7 @@ reproduce: $(VENV)/.installed
 	$(VENV)/bin/hydrolift reproduce --out $(OUT) --force
 
 bench: $(VENV)/.installed
-	$(VENV)/bin/hydrolift bench --json out/bench.json
+	$(VENV)/bin/hydrolift bench --json out/bench.json --force
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

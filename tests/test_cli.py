@@ -158,7 +158,7 @@ def test_entry_point_errors(tmp_path, args, expected):
 
 
 def test_help_on_every_command(capsys):
-    for args in (["--help"], ["simulate", "--help"], ["reproduce", "--help"]):
+    for args in (["--help"], ["simulate", "--help"], ["reproduce", "--help"], ["bench", "--help"]):
         assert run(args) == 0
         out = capsys.readouterr().out
         assert out.startswith("Usage: hydrolift")
@@ -369,3 +369,21 @@ def test_an_interrupted_write_leaves_the_previous_results(sim_dir, tmp_path, cap
     assert code == 130
     assert "interrupted" in one_error_line(capsys.readouterr().err.splitlines()[-1])
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # old files intact, no temporary left
+
+
+@pytest.mark.parametrize("extra, field", [(["--batch-sizes", "1,x"], "--batch-sizes"), (["--batch-sizes", "0"], "--batch-sizes"),
+                                          (["--repeats", "0"], "--repeats"), (["--duration", "-1"], "--duration")])
+def test_bench_rejects_bad_options_before_measuring(capsys, extra, field):
+    """`hydrolift bench` with a bad option: exit 2, one line naming the option, nothing measured."""
+    assert run(["bench", *extra]) == 2
+    line = one_error_line(capsys.readouterr().err)
+    assert field in line
+
+
+def test_bench_does_not_overwrite_an_existing_json(tmp_path, capsys):
+    """An existing --json file is kept unless --force: exit 2 and the message says so."""
+    target = tmp_path / "bench.json"
+    target.write_text("{\"mine\": 1}\n")
+    assert run(["bench", "--json", str(target), "--batch-sizes", "1", "--repeats", "1", "--duration", "0.01"]) == 2
+    assert "--force" in one_error_line(capsys.readouterr().err)
+    assert target.read_text() == "{\"mine\": 1}\n"

@@ -194,6 +194,46 @@ def reproduce_command(ctx, out, force, substeps, duration_scale):
     return EXIT_OK
 
 
+@cli.command("bench")
+@click.option("--json", "json_path", default=None, metavar="FILE", help="Also write the figures as JSON to FILE.")
+@click.option("--batch-sizes", default="1,16,256", show_default=True, metavar="N,N,...",
+              help="Runs per batch (perturbed plants), comma-separated.")
+@click.option("--repeats", type=click.IntRange(min=1), default=5, show_default=True, help="Timed repetitions of each call.")
+@click.option("--duration", type=click.FloatRange(min=0.0, min_open=True), default=40.0, show_default=True,
+              metavar="S", help="Simulated seconds per run (Case 1 with ADRAC).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the plant perturbations (up to +-20 %).")
+@click.option("--force", is_flag=True, help="Overwrite FILE if it exists.")
+def bench_command(json_path, batch_sizes, repeats, duration, seed, force):
+    """Measure the cost of a simulation: one Case 1 run (compile time, median of REPEATS runs,
+    real-time factor) and batches of perturbed plants (metrics only), with peak memory.
+
+    Wall-clock figures: run it on a quiet machine.
+    """
+    import json
+
+    from .batch import use_cpu_devices
+    from .bench import format_table, run_benchmark
+    from .io import atomic_writer
+
+    try:
+        sizes = tuple(int(v) for v in batch_sizes.split(",") if v.strip())
+    except ValueError:
+        raise ConfigError("--batch-sizes", batch_sizes, "whole numbers >= 1 separated by commas", "command line") from None
+    if not sizes or any(n < 1 for n in sizes):
+        raise ConfigError("--batch-sizes", batch_sizes, "whole numbers >= 1 separated by commas", "command line")
+    if json_path is not None and Path(json_path).exists() and not force:
+        raise ConfigError("--json", json_path, "a file that does not exist yet (pass --force to overwrite it)", "command line")
+    use_cpu_devices()
+    result = run_benchmark(batch_sizes=sizes, repeats=repeats, duration_s=duration, seed=seed)
+    click.echo(format_table(result))
+    if json_path is not None:
+        Path(json_path).parent.mkdir(parents=True, exist_ok=True)
+        with atomic_writer(json_path, "w") as f:
+            f.write(json.dumps(result, indent=2) + "\n")
+        click.echo(f"wrote {json_path}")
+    return EXIT_OK
+
+
 def run(argv: list[str] | None = None) -> int:
     """Run the command line on ``argv`` (default ``sys.argv[1:]``) and return the exit status.
 
