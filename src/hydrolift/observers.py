@@ -32,7 +32,7 @@ from math import comb
 from typing import NamedTuple
 
 import jax.numpy as jnp
-from jax.scipy.linalg import expm
+import jax
 
 __all__ = ["ESODiscretisation", "eso_matrices", "discretise", "eso_step", "eso_poles"]
 
@@ -54,8 +54,36 @@ def eso_matrices(order: int, omega, input_row: int):
     gains = jnp.stack([comb(order, i + 1) * omega ** (i + 1) for i in range(order)])
     shift = jnp.eye(order, k=1)
     A = shift - gains[:, None] * jnp.eye(order)[0][None, :]
-    B = jnp.zeros((order, 2)).at[:, 0].set(gains).at[input_row, 1].set(1.0)
+    # built without index updates (.at[].set is a scatter, which XLA cannot compile into the
+    # simulation's loop kernel, where the controller's initialisation runs)
+    B = jnp.stack([gains, (jnp.arange(order) == input_row).astype(float)], axis=1)
     return A, B
+
+
+_TAYLOR_DEGREE = 18
+_TAYLOR_THETA = 0.5
+
+
+def _expm(M):
+    """Matrix exponential by scaling and squaring with a Taylor polynomial.
+
+    ``M / 2^s`` with ``s`` chosen so that its 1-norm is at most 0.5, the degree-18 Taylor
+    polynomial of its exponential (truncation error below 0.5^19/19! = 2e-23 of the norm, far
+    under the f64 rounding), then ``s`` squarings. The same result as
+    ``jax.scipy.linalg.expm`` to round-off (tests/test_observers.py compares with SciPy), from a
+    few dozen small matrix products: jax's Pade version (a linear solve and branches for each
+    norm range) takes about 2 s to compile per call site, ~80 % of a simulation's compile time.
+    """
+    n = M.shape[-1]
+    norm = jnp.max(jnp.sum(jnp.abs(M), axis=0))
+    s = jnp.maximum(0.0, jnp.ceil(jnp.log2(jnp.where(norm > 0, norm, 1.0) / _TAYLOR_THETA)))
+    s = jnp.where(jnp.isfinite(s), s, 0.0)
+    A = M / 2.0**s
+    eye = jnp.eye(n, dtype=M.dtype)
+    E = eye
+    for k in range(_TAYLOR_DEGREE, 0, -1):  # Horner: I + A/1 (I + A/2 (I + ... ))
+        E = eye + (A @ E) / k
+    return jax.lax.fori_loop(0, s.astype(jnp.int32), lambda i, X: X @ X, E)
 
 
 def discretise(order: int, omega, input_row: int, Ts) -> ESODiscretisation:
@@ -70,11 +98,12 @@ def discretise(order: int, omega, input_row: int, Ts) -> ESODiscretisation:
     A, B = eso_matrices(order, omega, input_row)
     scale = jnp.maximum(jnp.asarray(omega, dtype=float), 1.0) ** jnp.arange(order)
     n = order
-    aug = jnp.zeros((n + 3, n + 3))
-    aug = aug.at[:n, :n].set(A * scale[None, :] / scale[:, None])
-    aug = aug.at[:n, n].set(B[:, 0] / scale).at[:n, n + 2].set(B[:, 1] / scale)
-    aug = aug.at[n, n + 1].set(1.0)
-    E = expm(aug * Ts)
+    # [[A_s, b_y, 0, b_f], [0, 0, 1, 0], [0, 0, 0, 0], [0, 0, 0, 0]] (A_s, b scaled), by blocks
+    top = jnp.concatenate([A * scale[None, :] / scale[:, None], (B[:, 0] / scale)[:, None], jnp.zeros((n, 1)),
+                           (B[:, 1] / scale)[:, None]], axis=1)
+    generator = (jnp.arange(n + 3)[None, :] == n + 1) & (jnp.arange(3)[:, None] == 0)
+    aug = jnp.concatenate([top, generator.astype(float)], axis=0)
+    E = _expm(aug * Ts)
     Phi = E[:n, :n] * scale[:, None] / scale[None, :]
     G = E[:n, n:] * scale[:, None]  # columns for (y[k], r[k], f[k])
     Gamma = jnp.stack([G[:, 0], G[:, 1] / Ts, G[:, 2]], axis=1)  # r[k] = (y[k] - y[k-1]) / Ts
@@ -83,7 +112,19 @@ def discretise(order: int, omega, input_row: int, Ts) -> ESODiscretisation:
 
 def eso_step(d: ESODiscretisation, xhat, y, y_prev, f):
     """One sample of the discretised observer: ``Phi xhat + Gamma [y, y - y_prev, f]``."""
-    return d.Phi @ xhat + d.Gamma @ jnp.stack([y, y - y_prev, f])
+    # written out (n <= 3 rows): a small matrix product inside the simulation loop costs more in
+    # XLA than the dozen multiply-adds it stands for
+    v = (y, y - y_prev, f)
+    n = d.Phi.shape[-1]
+    rows = []
+    for i in range(n):
+        acc = d.Phi[i, 0] * xhat[0]
+        for j in range(1, n):
+            acc = acc + d.Phi[i, j] * xhat[j]
+        for j in range(3):
+            acc = acc + d.Gamma[i, j] * v[j]
+        rows.append(acc)
+    return jnp.stack(rows)
 
 
 def eso_poles(d: ESODiscretisation):

@@ -63,23 +63,43 @@ def g2(x_v_sign_positive, x1, x3, p: PlantParams):
     ``sqrt((P_s - J x3/A1)/(1 + A_c)) - P_r``, read here as ``sqrt(P2 - P_r)`` (docs D5). The
     sign-preserving root keeps g2 finite if x3 leaves its physical range.
     """
-    P1, P2 = pressures_from_x3(x3, p)
-    r1 = jnp.where(x_v_sign_positive, regularised_sqrt(p.Ps - P1, p.p_transition), regularised_sqrt(P1 - p.Pr, p.p_transition))
-    r2 = jnp.where(x_v_sign_positive, regularised_sqrt(P2 - p.Pr, p.p_transition), regularised_sqrt(p.Ps - P2, p.p_transition))
     V1, V2 = chamber_volumes(x1, p)
-    return p.A1 * r1 / V1 + p.A2 * r2 / V2
+    return _g2_from_volumes(x_v_sign_positive, x3, V1, V2, p)
 
 
 def g3(x1, x2, p: PlantParams):
     """``g3 = dx_p/dx1 (A1^2/V1 + A2^2/V2) x2``, eq. (11)."""
     V1, V2 = chamber_volumes(x1, p)
-    return stroke_gradient(x1, p) * (p.A1**2 / V1 + p.A2**2 / V2) * x2
+    return _g3_from_volumes(stroke_gradient(x1, p), V1, V2, x2, p)
 
 
 def g4(x1, x3, p: PlantParams):
     """``g4 = (A1/V1 + A2/V2) ((A_c - 1) P_s + 2 J x3/A1) / (1 + A_c)``, eq. (11): the leakage term."""
-    Ac = p.A2 / p.A1
     V1, V2 = chamber_volumes(x1, p)
+    return _g4_from_volumes(V1, V2, x3, p)
+
+
+# The same functions of eq. (11) with the geometry (lever dx_p/dx1 of eq. 3 and the chamber
+# volumes) given: the controller and the simulator compute the geometry once per sample and share
+# it between g2, g3, g4 and alpha2 (a cosine and a square root fewer per use).
+
+
+def _g2_from_volumes(x_v_sign_positive, x3, V1, V2, p: PlantParams):
+    """:func:`g2`, eq. (11), with the chamber volumes ``V1, V2`` at x1 given."""
+    P1, P2 = pressures_from_x3(x3, p)
+    r1 = regularised_sqrt(jnp.where(x_v_sign_positive, p.Ps - P1, P1 - p.Pr), p.p_transition)
+    r2 = regularised_sqrt(jnp.where(x_v_sign_positive, P2 - p.Pr, p.Ps - P2), p.p_transition)
+    return p.A1 * r1 / V1 + p.A2 * r2 / V2
+
+
+def _g3_from_volumes(lever, V1, V2, x2, p: PlantParams):
+    """:func:`g3`, eq. (11), with the lever ``dx_p/dx1`` and the chamber volumes at x1 given."""
+    return lever * (p.A1**2 / V1 + p.A2**2 / V2) * x2
+
+
+def _g4_from_volumes(V1, V2, x3, p: PlantParams):
+    """:func:`g4`, eq. (11), with the chamber volumes at x1 given."""
+    Ac = p.A2 / p.A1
     return (p.A1 / V1 + p.A2 / V2) * ((Ac - 1.0) * p.Ps + 2.0 * p.J * x3 / p.A1) / (1.0 + Ac)
 
 

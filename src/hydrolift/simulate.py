@@ -2,7 +2,9 @@
 (zero-order hold), the full-order plant integrated between samples by fixed-step RK4.
 
 The whole run is one jitted ``lax.scan`` over the samples; a batch of runs is ``vmap`` of the
-same function (:func:`simulate_batch`). The result is a :class:`Trajectory`: data only.
+same function (:func:`simulate_batch`, and :func:`hydrolift.batch.run_batch`, which keeps only
+per-run metrics accumulated in the scan carry). The result is a :class:`Trajectory`: data only.
+Speed: docs/performance.md.
 
 Row ``k`` of a trajectory holds ``t = k Ts``, the reference and the measured plant state at t,
 the input u held over ``[t, t + Ts)`` and its spool opening x_v, the controller's log (the
@@ -12,6 +14,8 @@ estimates it used to compute u), and the true lumped disturbances of the reduced
 from __future__ import annotations
 
 import dataclasses
+import math
+import os
 from dataclasses import dataclass
 from functools import partial
 from typing import Any
@@ -20,10 +24,57 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+
+# ---- XLA:CPU settings ----------------------------------------------------------------------------
+#
+# XLA:CPU runs each operation of a loop body as a separate "thunk" (jax issue #40150), which for a
+# body of ~2,000 scalar operations costs ~10 us per sample. A while loop whose per-iteration
+# footprint is under the backend option xla_cpu_small_while_loop_byte_threshold (1 kB by default)
+# is instead compiled into one kernel; a simulation loop is far above 1 kB, so hydrolift raises
+# the threshold. The option is read once, when JAX's CPU backend starts: it is added to XLA_FLAGS
+# here, at import, if the backend has not started yet and XLA_FLAGS does not already set it.
+# Likewise one CPU device per core (--xla_force_host_platform_device_count), so that
+# hydrolift.batch.run_batch can shard a batch over the cores (a single run uses one device as
+# before). HYDROLIFT_XLA_TUNING=0 leaves XLA_FLAGS alone. See docs/performance.md.
+
+SMALL_LOOP_OPTION = "xla_cpu_small_while_loop_byte_threshold"
+SMALL_LOOP_BYTES = 1 << 30
+
+
+def _tune_xla_flags() -> bool:
+    """Add the small-while-loop threshold to XLA_FLAGS if that can still take effect."""
+    if os.environ.get("HYDROLIFT_XLA_TUNING", "1").strip().lower() in ("0", "false", "no", "off"):
+        return False
+    try:
+        from jax._src import xla_bridge
+
+        if xla_bridge.backends_are_initialized():
+            return False
+    except (ImportError, AttributeError):  # pragma: no cover - private API moved
+        return False
+    flags = os.environ.get("XLA_FLAGS", "")
+    added = []
+    if SMALL_LOOP_OPTION not in flags:
+        added.append(f"--xla_backend_extra_options={SMALL_LOOP_OPTION}={SMALL_LOOP_BYTES}")
+    cores = os.cpu_count() or 1
+    if cores > 1 and "xla_force_host_platform_device_count" not in flags:
+        added.append(f"--xla_force_host_platform_device_count={cores}")
+    if added:
+        os.environ["XLA_FLAGS"] = " ".join([flags] + added).strip()
+    return bool(added)
+
+
+_XLA_TUNED = _tune_xla_flags()
+
+
+def xla_loop_kernel_enabled() -> bool | None:
+    """Whether XLA_FLAGS (as the backend read it) sets the small-while-loop threshold; None if unknown."""
+    return SMALL_LOOP_OPTION in os.environ.get("XLA_FLAGS", "")
+
 from .errors import ConfigError
 from .params import DisturbanceParams, PlantParams, ValveParams, param, pytree_dataclass, _check_fields
-from .plant import PlantArgs, chamber_volumes, equilibrium_state, vector_field
-from .reduced import phi2, phi3, stroke_gradient, theta_true, x3_from_pressures
+from .plant import PlantArgs, _field_terms, _plant_constants, _sincos, chamber_volumes, equilibrium_state, friction_shape, stroke_gradient
+from .reduced import _g2_from_volumes, _g3_from_volumes, _g4_from_volumes, theta_true, x3_from_pressures
 from .valve import dead_zone
 
 __all__ = [
@@ -161,38 +212,146 @@ def _traj_unflatten(aux, children):
 jax.tree_util.register_pytree_node(Trajectory, _traj_flatten, _traj_unflatten)
 
 
-def rk4_sample(x, t, Ts, substeps: int, args: PlantArgs):
-    """Advance the plant over one sample by ``substeps`` classical RK4 steps (input held)."""
+def rk4_sample(x, t, Ts, substeps: int, args: PlantArgs, *, return_slope: bool = False):
+    """Advance the plant over one sample by ``substeps`` classical RK4 steps (input held).
+
+    With ``return_slope=True`` also returns ``f(t, x)``, the first stage, which the simulator
+    reuses for the true lumped disturbances.
+    """
+    consts = _plant_constants(args.plant)
+    rot = _disturbance_rotations(args.disturbance, Ts / substeps, substeps)
+    x_v = args.x_v
+    base = _disturbance_base(t, args.disturbance)
+    xs, slope, _ = _rk4(tuple(x[i] for i in range(4)), base, Ts, substeps, args.plant.kt * x_v, x_v >= 0.0, consts,
+                        args.disturbance, rot)
+    x = jnp.stack(xs)
+    return (x, jnp.stack(slope)) if return_slope else x
+
+
+# ---- the inner loop ------------------------------------------------------------------------------
+#
+# A run is one lax.scan over the samples. XLA:CPU compiles the whole loop into one kernel when
+# its per-iteration footprint is under xla_cpu_small_while_loop_byte_threshold (set at import,
+# above; docs/performance.md); the cost of a sample is then its arithmetic, so the code below
+# avoids recomputation: the plant constants and the disturbance rotations are formed once per
+# run, the disturbances once per sample (and carried into the next iteration: a value used by
+# many consumers inside one iteration is recomputed in each of XLA's fused consumers), and the
+# state is handled as scalars.
+
+
+def _disturbance_rotations(d: DisturbanceParams, h, substeps: int):
+    """cos and sin of ``omega delta_j`` for the stage offsets ``delta_j = j h/2``, j = 0..2 substeps.
+
+    The disturbances at the RK4 stage times ``t + delta_j`` of a sample follow from their value
+    and quadrature at the sample instant t by the addition formula: three sine/cosine pairs per
+    sample instead of three sines per stage (the results agree to round-off). Returns a
+    ``(3, 2, 2 substeps + 1)`` array: disturbance, (cos, sin), j. Row j = 0 is (1, 0) exactly.
+    """
+    j = jnp.arange(2 * substeps + 1, dtype=float)
+    out = []
+    for w in (d.d1_frequency, d.d21_frequency, d.d22_frequency):
+        a = w * (j * 0.5 * h)
+        out.append(jnp.stack([jnp.where(j == 0, 1.0, jnp.cos(a)), jnp.where(j == 0, 0.0, jnp.sin(a))]))
+    return jnp.stack(out)
+
+
+def _disturbance_base(t, d: DisturbanceParams):
+    """``(sin, cos)`` of the three disturbance phases ``omega t + phase`` at t (Section 4)."""
+    out = []
+    for w, phase in ((d.d1_frequency, d.d1_phase), (d.d21_frequency, d.d21_phase), (d.d22_frequency, d.d22_phase)):
+        arg = w * t + phase
+        out.append((jnp.sin(arg), jnp.cos(arg)))
+    return tuple(out)
+
+
+def _disturbance_at(base, d: DisturbanceParams, rot, j):
+    """The disturbances ``(d1, d21, d22)`` at ``t + j h/2`` (eqs. 1, 4; ``j`` may be traced).
+
+    ``base`` is :func:`_disturbance_base` at the sample instant t; ``j = 0`` is exactly
+    :func:`hydrolift.plant.disturbances` at t (``S 1 + C 0 = S``), the stages follow by the
+    addition formula ``sin(a + b) = sin a cos b + cos a sin b``.
+    """
+    out = []
+    for i, ((offset, amplitude), (S, C)) in enumerate(zip(((d.d1_offset, d.d1_amplitude), (d.d21_offset, d.d21_amplitude),
+                                                            (d.d22_offset, d.d22_amplitude)), base)):
+        cj, sj = rot[i, 0, j], rot[i, 1, j]
+        out.append(offset + amplitude * (S * cj + C * sj))
+    return tuple(out)
+
+
+UNROLL_SUBSTEPS = 2
+"""Substep counts up to this are unrolled in the loop body; larger ones run as an inner loop
+(compile time then does not grow with ``substeps``)."""
+
+
+def _rk4(x, base, Ts, substeps: int, kx, opening, consts, disturbance, rot):
+    """``substeps`` RK4 steps of eqs. (1)-(6) over one sample on the state tuple ``x``.
+
+    ``base`` is :func:`_disturbance_base` at the sample instant, ``rot`` the
+    :func:`_disturbance_rotations`. Returns the state at ``t + Ts``, the first stage
+    ``f(t, x)`` and the field terms at ``x``. Each step is classical RK4 with the input held
+    (the arithmetic of :func:`rk4_sample` in its earlier vector form).
+    """
     h = Ts / substeps
 
-    def f(ti, xi):
-        return vector_field(ti, xi, args)
+    def f(xi, j):
+        return _field_terms(xi[0], xi[1], xi[2], xi[3], *_disturbance_at(base, disturbance, rot, j), kx, opening, consts)
 
-    for i in range(substeps):  # unrolled: substeps is static and small
-        ti = t + i * h
-        k1 = f(ti, x)
-        k2 = f(ti + 0.5 * h, x + 0.5 * h * k1)
-        k3 = f(ti + 0.5 * h, x + 0.5 * h * k2)
-        k4 = f(ti + h, x + h * k3)
-        x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    return x
+    def step(x, k1, i):
+        k2, _ = f(tuple(a + 0.5 * h * b for a, b in zip(x, k1)), 2 * i + 1)
+        k3, _ = f(tuple(a + 0.5 * h * b for a, b in zip(x, k2)), 2 * i + 1)
+        k4, _ = f(tuple(a + h * b for a, b in zip(x, k3)), 2 * i + 2)
+        return tuple((a + (h / 6.0) * (b1 + 2.0 * b2 + 2.0 * b3 + b4)) / consts.one for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4))
+
+    slope, terms = f(x, 0)
+    x = step(x, slope, 0)
+    if substeps <= UNROLL_SUBSTEPS:
+        for i in range(1, substeps):
+            x = step(x, f(x, 2 * i)[0], i)
+    else:
+        x = jax.lax.fori_loop(1, substeps, lambda i, xi: step(xi, f(xi, 2 * i)[0], i), x)
+    return x, slope, terms
 
 
-def _lumped_truth(t, x, u, x_v, plant, disturbance):
-    """True lumped disturbances of (17) at (t, x, u): model residuals with the true theta."""
-    xdot = vector_field(t, x, PlantArgs(x_v, plant, disturbance))
-    theta = theta_true(plant)
+def _lumped_truth(x, xdot, u, plant, theta=None, terms=None):
+    """True lumped disturbances of (17) at (t, x, u): model residuals with the true theta.
+
+    ``xdot`` is the plant's vector field at (t, x) with the held spool opening; ``terms`` (the
+    plant's field terms at x, optional) saves recomputing the geometry.
+    """
+    if theta is None:
+        theta = theta_true(plant)
     x1, x2 = x[0], x[1]
+    if terms is None:
+        lever = stroke_gradient(x1, plant)
+        V1, V2 = chamber_volumes(x1, plant)
+        g1 = plant.g * plant.L4 * jnp.cos(x1 + plant.beta0)
+        sf = friction_shape(x2, plant)
+    else:
+        lever, V1, V2, sf = terms.lever, terms.V1, terms.V2, terms.friction
+        cos_b = jnp.cos(plant.beta0 - plant.q0)
+        sin_b = jnp.sin(plant.beta0 - plant.q0)
+        g1 = plant.g * plant.L4 * (terms.cos_q * cos_b - terms.sin_q * sin_b)
     x3 = x3_from_pressures(x[2], x[3], plant)
     x3dot = x3_from_pressures(xdot[2], xdot[3], plant)  # linear in (P1, P2)
-    xe1 = xdot[1] - stroke_gradient(x1, plant) * x3 - theta @ phi2(x1, x2, plant)
-    xe2 = x3dot - theta @ phi3(u, x1, x2, x3, plant)
+    theta_phi2 = theta[0] * -g1 + theta[1] * -x2 + theta[2] * -sf
+    xe1 = xdot[1] - lever * x3 - theta_phi2
+    f3 = (_g2_from_volumes(u >= 0.0, x3, V1, V2, plant) * u, -_g3_from_volumes(lever, V1, V2, x2, plant),
+          -_g4_from_volumes(V1, V2, x3, plant))
+    xe2 = x3dot - (theta[3] * f3[0] + theta[4] * f3[1] + theta[5] * f3[2])
     return jnp.stack([xe1, xe2])
 
 
-def _flags(x, u, plant: PlantParams, limits: Limits):
+def _volumes(q, c):
+    """Chamber volumes at angle q (below eq. 4), with the vector field's arithmetic (:func:`hydrolift.plant._field_terms`)."""
+    _, cq = _sincos(q + c.q0)
+    xp = jnp.sqrt(c.L13sq - c.twoL13 * cq) - c.L2
+    return c.V01 + c.A1 * xp, c.V02 - c.A2 * xp
+
+
+def _flags(x, u, plant: PlantParams, limits: Limits, volumes=None):
     q, P1, P2 = x[0], x[2], x[3]
-    V1, V2 = chamber_volumes(q, plant)
+    V1, V2 = chamber_volumes(q, plant) if volumes is None else volumes
     P = jnp.stack([P1, P2])
     return jnp.stack(
         [
@@ -208,60 +367,235 @@ def _flags(x, u, plant: PlantParams, limits: Limits):
 
 
 _FATAL_MASK = np.array([name in FATAL_FLAGS for name in FLAGS])
+_I_U = FLAGS.index("u_out_of_bound")
+_I_VOL = FLAGS.index("volume_nonpositive")
+_DEG = 180.0 / math.pi  # np.degrees(x) == x * _DEG, bit for bit
+
+METRICS = (
+    "max_abs_error_deg",
+    "mean_abs_error_deg",
+    "rms_error_deg",
+    "final_max_abs_error_deg",
+    "final_rms_error_deg",
+    "max_abs_u_V",
+    "theta_in_bounds",
+    "theta_final",
+    "faulted",
+    "fault_time",
+    "first_flag_time",
+    "guard_count",
+    "valid_samples",
+    "final_samples",
+)
+"""Names of the per-run metrics that :func:`_run_core` accumulates on device (see
+:func:`hydrolift.batch.run_batch`)."""
 
 
-@partial(jax.jit, static_argnames=("substeps", "log_every"))
-def _run(controller, plant, valve, disturbance, limits, reference, x0, Ts, *, substeps: int, log_every: int):
+def _theta_bounds(controller):
+    """``(theta_min, theta_max)`` of an ADRAC-family controller, else None."""
+    gains = getattr(controller, "gains", None)
+    if gains is None or not hasattr(gains, "theta_min"):
+        return None
+    return gains.theta_min, gains.theta_max
+
+
+def _kahan(acc, value):
+    """Compensated (Kahan) accumulation: ``acc = (sum, compensation)``."""
+    total, comp = acc
+    y = value - comp
+    t = total + y
+    return t, (t - total) - y
+
+
+def _metrics_init(n_theta: int):
+    z = jnp.zeros(())
+    return {
+        "max_ae": z, "sum_ae": (z, z), "sum_e2": (z, z), "n": jnp.zeros((), jnp.int32),
+        "fin_max_ae": z, "fin_sum_e2": (z, z), "fin_n": jnp.zeros((), jnp.int32),
+        "max_au": z, "theta_ok": jnp.ones((), bool),
+    }
+
+
+def _metrics_update(m, valid, in_final, e_deg, u, theta_ok):
+    ae = jnp.abs(e_deg)
+    ae_v = jnp.where(valid, ae, 0.0)
+    e2 = jnp.where(valid, e_deg * e_deg, 0.0)
+    fin = valid & in_final
+    return {
+        "max_ae": jnp.maximum(m["max_ae"], ae_v),
+        "sum_ae": _kahan(m["sum_ae"], ae_v),
+        "sum_e2": _kahan(m["sum_e2"], e2),
+        "n": m["n"] + valid.astype(jnp.int32),
+        "fin_max_ae": jnp.maximum(m["fin_max_ae"], jnp.where(fin, ae, 0.0)),
+        "fin_sum_e2": _kahan(m["fin_sum_e2"], jnp.where(fin, e_deg * e_deg, 0.0)),
+        "fin_n": m["fin_n"] + fin.astype(jnp.int32),
+        "max_au": jnp.maximum(m["max_au"], jnp.where(valid, jnp.abs(u), 0.0)),
+        "theta_ok": m["theta_ok"] & (theta_ok | ~valid),
+    }
+
+
+def _metrics_finish(m, first, fault_time, cstate_end):
+    n = m["n"].astype(float)
+    nf = m["fin_n"].astype(float)
+    nan = jnp.full((), jnp.nan)
+    theta = getattr(cstate_end, "theta_hat", None)
+    guard = getattr(cstate_end, "guard_count", None)
+    return {
+        "max_abs_error_deg": jnp.where(n > 0, m["max_ae"], nan),
+        "mean_abs_error_deg": m["sum_ae"][0] / n,
+        "rms_error_deg": jnp.sqrt(m["sum_e2"][0] / n),
+        "final_max_abs_error_deg": jnp.where(nf > 0, m["fin_max_ae"], nan),
+        "final_rms_error_deg": jnp.sqrt(m["fin_sum_e2"][0] / nf),
+        "max_abs_u_V": jnp.where(n > 0, m["max_au"], nan),
+        "theta_in_bounds": m["theta_ok"],
+        "theta_final": jnp.full((6,), jnp.nan) if theta is None else jnp.asarray(theta, dtype=float),
+        "faulted": jnp.isfinite(fault_time),
+        "fault_time": fault_time,
+        "first_flag_time": first,
+        "guard_count": jnp.zeros((), jnp.int32) if guard is None else guard,
+        "valid_samples": m["n"],
+        "final_samples": m["fin_n"],
+    }
+
+
+def _run_core(controller, plant, valve, disturbance, limits, reference, x0, Ts, *, substeps: int,
+              log_every: int | None, metrics: bool, final_fraction: float = 0.25):
+    """One closed-loop run as a single ``lax.scan`` (traceable; :func:`_run` jits it, run_batch vmaps it).
+
+    ``log_every``: None (no trajectory) or k (record every k-th sample); ``metrics``: accumulate
+    the run's metrics (:data:`METRICS`) over every sample in the scan carry. Returns
+    ``(trajectory_parts or None, metrics or None)``.
+    """
     n = reference.shape[0]
-    n_blocks = -(-n // log_every)
-    pad = n_blocks * log_every - n
+    every = 1 if log_every is None else log_every
+    n_blocks = -(-n // every)
+    n_total = n_blocks * every
+    pad = n_total - n
     ref = jnp.concatenate([reference, jnp.repeat(reference[-1:], pad, axis=0)]) if pad else reference
-    ks = jnp.arange(n_blocks * log_every)
-    t0 = jnp.zeros(())
-    cstate0 = controller.init(t0, x0, ref[0])
+    ks = jnp.arange(n_total)
+    Ts = jnp.asarray(Ts, dtype=float)
+    bounds = _theta_bounds(controller)
+    n_final = max(1, int(round(final_fraction * n)))
+    final_start = n - n_final
+    when_mask = jnp.arange(len(FLAGS)) == _I_U
+    record = log_every is not None
 
-    def sample(carry, inputs):
-        x, cstate, first = carry
-        k, r = inputs
+    def setup(_):
+        """The run's initial state and per-run constants.
+
+        Evaluated inside the loop, at its first sample (a cond on k == 0): XLA compiles the
+        whole loop into one kernel, whereas every operation outside it becomes a kernel of its
+        own, compiled separately (~30 ms each; the controller's initialisation alone has ~100).
+        """
+        xi = equilibrium_state(reference[0, 0], plant) if x0 is None else jnp.asarray(x0, dtype=float)
+        cstate0 = controller.init(jnp.zeros(()), xi, reference[0])
+        consts = (_plant_constants(plant), _disturbance_rotations(disturbance, Ts / substeps, substeps), theta_true(plant))
+        return xi, cstate0, _disturbance_base(0.0 * Ts, disturbance), consts
+
+    def sample(carry, k, r, want_record):
+        # The disturbance phases of this sample come in the carry, computed by the previous
+        # iteration: a value computed in the loop body and used by many fused consumers would be
+        # recomputed inside each of them (XLA:CPU fusion duplicates elementwise producers).
+        x, cstate, first, m, base, K = carry
+        x, cstate, base, K = jax.lax.cond(k == 0, setup, lambda _: (x, cstate, base, K), None)
+        consts, rot, theta = K
         t = k * Ts
         u, cstate_next, clog = controller.step(cstate, t, x, r)
         u = jnp.asarray(u, dtype=float)
         x_v = dead_zone(u, valve)
-        args = PlantArgs(x_v, plant, disturbance)
-        x_next = rk4_sample(x, t, Ts, substeps, args)
-        # u is checked at t (when it is applied), the state at t + Ts (when it is reached).
-        flags_now = _flags(x_next, u, plant, limits)
-        when = jnp.where(jnp.arange(len(FLAGS)) == FLAGS.index("u_out_of_bound"), t, t + Ts)
+        xs = (x[0], x[1], x[2], x[3])
+        xn, slope, terms = _rk4(xs, base, Ts, substeps, plant.kt * x_v, x_v >= 0.0, consts, disturbance, rot)
+        base_next = _disturbance_base((k + 1) * Ts, disturbance)
+        x_next = jnp.stack(xn)
         in_run = k < n  # padded samples do not raise flags
+        # the state reached at t + Ts is checked then (its chamber volumes are those of the next
+        # sample's first stage; here they are recomputed), u when it is applied, at t.
+        flags_now = _flags(x_next, u, plant, limits, _volumes(xn[0], consts))
+        when = jnp.where(when_mask, t, t + Ts)
         first = jnp.where(flags_now & jnp.isinf(first) & in_run, when, first)
-        record = {
-            "t": t,
-            "reference": r,
-            "x": x,
-            "u": u,
-            "x_v": x_v,
-            "log": clog,
-            "xe_true": _lumped_truth(t, x, u, x_v, plant, disturbance),
-        }
-        return (x_next, cstate_next, first), record
-
-    def block(carry, inputs):
-        ks_b, refs_b = inputs
-        carry, rec0 = sample(carry, (ks_b[0], refs_b[0]))
-        if log_every > 1:
-            carry, _ = jax.lax.scan(lambda c, i: (sample(c, i)[0], None), carry, (ks_b[1:], refs_b[1:]))
-        return carry, rec0
+        if metrics:
+            fault_now = jnp.min(jnp.where(_FATAL_MASK, first, jnp.inf))
+            valid = in_run & (t < fault_now)
+            e_deg = (x[0] - r[0]) * _DEG
+            if bounds is None:
+                theta_ok = jnp.ones((), bool)
+            else:
+                th = cstate.theta_hat
+                theta_ok = jnp.ones((), bool)
+                for i in range(6):
+                    theta_ok = theta_ok & (th[i] >= bounds[0][i]) & (th[i] <= bounds[1][i])
+            m = _metrics_update(m, valid, k >= final_start, e_deg, u, theta_ok)
+        rec = None
+        if want_record is not False:
+            def build(_):
+                return {"x": x, "u": u, "x_v": x_v, "log": clog, "xe_true": _lumped_truth(x, slope, u, plant, theta, terms)}
+            if want_record is True:
+                rec = build(None)
+            else:  # a traced predicate: build the record only on logged samples
+                rec = jax.lax.cond(want_record[0], build, lambda _: want_record[1], None)
+        return (x_next, cstate_next, first, m, base_next, K), rec
 
     first0 = jnp.full((len(FLAGS),), jnp.inf)
-    carry0 = (x0, cstate0, first0)
-    xs = (ks.reshape(n_blocks, log_every), ref.reshape(n_blocks, log_every, 4))
-    (x_end, cstate_end, first), rec = jax.lax.scan(block, carry0, xs)
+    m0 = _metrics_init(6) if metrics else None
+    # placeholders of the right shapes (constants: no computation); setup() fills them at k = 0
+    shapes = jax.eval_shape(setup, None)
+    x_ph, cstate_ph, base_ph, K_ph = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), shapes)
+    carry0 = (x_ph, cstate_ph, first0, m0, base_ph, K_ph)
+
+    if not record:
+        def body(carry, inputs):
+            k, r = inputs
+            return sample(carry, k, r, False)[0], None
+        carry, _ = jax.lax.scan(body, carry0, (ks, ref))
+        recs = None
+    elif every == 1:
+        def body(carry, inputs):
+            k, r = inputs
+            return sample(carry, k, r, True)
+        carry, recs = jax.lax.scan(body, carry0, (ks, ref))
+    else:
+        # one copy of the sample in the loop: the record of the block's first sample is built
+        # under a cond (nothing for the record is computed on the other samples)
+        def rec_shape():
+            return jax.eval_shape(lambda c: sample(c, ks[0], ref[0], True)[1], carry0)
+        rec0 = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), rec_shape())
+
+        def inner(c, inputs):
+            carry, slot = c
+            i, k, r = inputs
+            carry, slot = sample(carry, k, r, (i == 0, slot))
+            return (carry, slot), None
+
+        def block(carry, inputs):
+            ks_b, refs_b = inputs
+            (carry, slot), _ = jax.lax.scan(inner, (carry, rec0), (jnp.arange(every), ks_b, refs_b))
+            return carry, slot
+
+        carry, recs = jax.lax.scan(block, carry0, (ks.reshape(n_blocks, every), ref.reshape(n_blocks, every, 4)))
+
+    x_end, cstate_end, first, m, _, _ = carry
     fault_time = jnp.min(jnp.where(_FATAL_MASK, first, jnp.inf))
-    return Trajectory(
-        t=rec["t"], reference=rec["reference"], x=rec["x"], u=rec["u"], x_v=rec["x_v"], log=rec["log"],
-        xe_true=rec["xe_true"], first_flag_time=first, fault_time=fault_time,
-        final_controller_state=cstate_end, Ts=0.0, log_every=log_every,
-    )
+    traj = None
+    if record:
+        kk = ks[::every]
+        traj = Trajectory(
+            t=kk * Ts, reference=ref[::every], x=recs["x"], u=recs["u"], x_v=recs["x_v"], log=recs["log"],
+            xe_true=recs["xe_true"], first_flag_time=first, fault_time=fault_time,
+            final_controller_state=cstate_end, Ts=0.0, log_every=every,
+        )
+    mets = _metrics_finish(m, first, fault_time, cstate_end) if metrics else None
+    return traj, mets
+
+
+@partial(jax.jit, static_argnames=("substeps", "log_every"))
+def _run(controller, plant, valve, disturbance, limits, reference, x0, Ts, *, substeps: int, log_every: int):
+    traj, _ = _run_core(controller, plant, valve, disturbance, limits, reference, x0, Ts, substeps=substeps,
+                        log_every=log_every, metrics=False)
+    return traj
+
+
+_equilibrium = jax.jit(equilibrium_state)  # one small compilation instead of a dozen eager ops
+_equilibrium_batch = jax.jit(jax.vmap(equilibrium_state))
 
 
 def _check_reference(reference) -> np.ndarray:
@@ -318,10 +652,9 @@ def simulate(
         raise ConfigError("log_every", log_every, "a whole number >= 1")
     if not (isinstance(Ts, (int, float)) and np.isfinite(Ts) and Ts > 0):
         raise ConfigError("Ts", Ts, "a positive sample time in s")
-    if x0 is None:
-        x0 = equilibrium_state(ref[0, 0], plant)
     limits = limits or Limits()
-    tr = _run(controller, plant, valve, disturbance, limits, jnp.asarray(ref), jnp.asarray(x0, dtype=float),
+    # x0 = None: the equilibrium is computed inside the compiled loop (no separate compilation)
+    tr = _run(controller, plant, valve, disturbance, limits, jnp.asarray(ref), None if x0 is None else jnp.asarray(x0, dtype=float),
               jnp.asarray(Ts, dtype=float), substeps=substeps, log_every=log_every)
     return dataclasses.replace(tr, Ts=float(Ts))
 
@@ -352,9 +685,9 @@ def simulate_batch(
         ref0 = ref[..., 0, 0]
         batched_plant = in_axes[1] == 0
         if batched_plant:
-            x0 = jax.vmap(equilibrium_state)(jnp.broadcast_to(ref0, jnp.shape(plants.m)), plants)
+            x0 = _equilibrium_batch(jnp.broadcast_to(ref0, jnp.shape(plants.m)), plants)
         else:
-            x0 = equilibrium_state(ref0, plants)
+            x0 = _equilibrium(ref0, plants)
             if in_axes[6] == 0 and x0.ndim == 1:
                 x0 = x0[None]
     ax_c, ax_p, ax_r, ax_v, ax_d, ax_l, ax_x = in_axes

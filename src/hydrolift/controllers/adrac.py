@@ -27,8 +27,8 @@ import numpy as np
 from ..errors import ConfigError
 from ..observers import ESODiscretisation, discretise, eso_step
 from ..params import PlantParams, _check_fields, from_mapping, param, pytree_dataclass
-from ..plant import stroke_gradient
-from ..reduced import g2, g3, g4, phi2, phi3, x3_from_pressures
+from ..plant import _atan, _sincos, stroke_gradient
+from ..reduced import _g2_from_volumes, _g3_from_volumes, _g4_from_volumes, g2, g3, g4, phi2, phi3, x3_from_pressures
 
 __all__ = ["ADRACGains", "ADRAC", "ADRACState", "projection", "projected_update", "adrac", "adrc", "ac"]
 
@@ -205,62 +205,109 @@ class ADRAC:
         """One sample: control law (40), then adaptation (21) and observers (24)-(25) advanced.
 
         Returns ``(u, new_state, log)``; ``log`` holds the estimates used to compute ``u``.
+
+        This is :meth:`alpha2` and :meth:`tau` written out on scalars, with the geometry of the
+        model (one sine/cosine pair, the lever of eq. 3 and the chamber volumes) computed once
+        and shared by alpha2, its derivatives (39), g2-g4 of eq. (11) and the regressors: it runs
+        at every sample of every simulation. The derivatives that :meth:`alpha2` gets from
+        ``jax.jvp`` (the partial derivative along x2 in tau, and alpha2dot_c of eq. 39 along
+        ``(t, x1, x2, theta_hat, xe1hat) -> (1, x2, x2dot_est, theta_rate, xe1_rate)``) are the
+        chain rule written out; tests/test_adrac.py checks :meth:`alpha2` against central
+        differences and this step against the composition of :meth:`alpha2` and :meth:`tau`.
         """
         g, p = self.gains, self.model
         x1, x2, P1, P2 = measurement[0], measurement[1], measurement[2], measurement[3]
         x3 = x3_from_pressures(P1, P2, p)
         theta_hat, eso1, eso2 = state.theta_hat, state.eso1, state.eso2
+        th = [theta_hat[i] for i in range(6)]
         xe1_hat, xe2_hat = eso1[2], eso2[1]
-        theta_min = jnp.asarray(g.theta_min, dtype=float)
-        theta_max = jnp.asarray(g.theta_max, dtype=float)
-        Gamma = jnp.asarray(g.Gamma, dtype=float)
-        ref = reference[:3]
-        dref = reference[1:4]  # d/dt (x1d, dx1d, ddx1d): needs the third derivative (Assumption 2)
+        x1d, dx1d, ddx1d, dddx1d = reference[0], reference[1], reference[2], reference[3]
 
-        z1 = x1 - reference[0]
-        z2 = x2 - (reference[1] - g.k1 * z1)
-        primals = (ref, x1, x2, theta_hat, xe1_hat)
-        alpha2, dalpha2_dx2 = jax.jvp(
-            self.alpha2, primals, (jnp.zeros(3), 0.0, 1.0, jnp.zeros(6), 0.0)
-        )
+        # ---- the model geometry at x1 and the friction shape at x2, once ----------------------
+        sq, cq = _sincos(x1 + p.q0, p.A1 / p.A1)  # sin, cos in arithmetic (see hydrolift.plant._sincos)
+        L = jnp.sqrt(p.L1**2 + p.L3**2 - 2.0 * p.L1 * p.L3 * cq)  # eq. (2)
+        lever = p.L1 * p.L3 * sq / L  # eq. (3), dx_p/dx1
+        dlever = (p.L1 * p.L3 * cq - lever * lever) / L  # d lever / dx1 (dL/dx1 = lever)
+        xp = L - p.L2
+        V1, V2 = p.V01 + p.A1 * xp, p.V02 - p.A2 * xp
+        # cos and sin of x1 + beta0 by the addition formula (beta0 - q0 is a constant of the run)
+        cb = cq * jnp.cos(p.beta0 - p.q0) - sq * jnp.sin(p.beta0 - p.q0)
+        sb = sq * jnp.cos(p.beta0 - p.q0) + cq * jnp.sin(p.beta0 - p.q0)
+        g1 = p.g * p.L4 * cb  # eq. (10)
+        dg1 = -(p.g * p.L4 * sb)
+        sx = p.Sf_slope * x2
+        sf = 2.0 / jnp.pi * _atan(sx)  # S_f(x2)
+        dsf = 2.0 / jnp.pi * (p.Sf_slope / (1.0 + sx * sx))
+        # theta_hat^T phi2 with phi2 = [-g1, -x2, -S_f, 0, 0, 0]
+        theta_phi2 = th[0] * -g1 + th[1] * -x2 + th[2] * -sf
+
+        # ---- alpha2 (34), (36) and its partial derivative along x2 ----------------------------
+        z1 = x1 - x1d
+        alpha1 = dx1d - g.k1 * z1
+        dalpha1 = ddx1d - g.k1 * (x2 - dx1d)
+        z2 = x2 - alpha1
+        num2 = -theta_phi2 + dalpha1 - xe1_hat - g.k2 * z2
+        alpha2 = num2 / lever
+        # d num2 / d x2 = theta_2 + theta_3 S_f' - k1 - k2 (lever does not depend on x2)
+        dalpha2_dx2 = (th[1] + th[2] * dsf - g.k1 - g.k2) / lever
         z3 = x3 - alpha2
 
-        # theta_hat_dot of (21). alpha2 depends on theta_hat_1..3 only, and tau_1..3 do not depend
-        # on u (phi3_1..3 = 0), so the rate that alpha2dot_c needs is exact before u is known (D9).
-        theta_rate_pre = projection(
-            theta_hat, Gamma * self.tau(0.0, z2, z3, dalpha2_dx2, x1, x2, x3, eso1, eso2), theta_min, theta_max
-        )
-        lever = stroke_gradient(x1, p)
-        x2dot_est = lever * x3 + theta_hat @ phi2(x1, x2, p) + xe1_hat
-        xe1_rate = g.omega_o1**3 * (x1 - eso1[0])  # eq. (24), third line
-        # Computable part of alpha2dot, eq. (39): one forward-mode derivative of alpha2 along the
-        # direction (t, x1, x2, theta_hat, xe1hat) -> (1, x2, x2dot_est, theta_rate, xe1_rate).
-        _, alpha2dot_c = jax.jvp(self.alpha2, primals, (dref, x2, x2dot_est, theta_rate_pre, xe1_rate))
+        # ---- tau_1..3 of (42): phi3_1..3 = 0, so they do not depend on u (D9) ----------------
+        w1, w2 = g.omega_o1, g.omega_o2
+        eta0 = eso1[0] - x1
+        eta1 = _safe_div(eso1[1] - x2, w1)
+        eta_term = _safe_div(g.c2 * (_P1_B1[0] * eta0 + eta1), w1) * jnp.where(w1 != 0, 1.0, 0.0)
+        chi_term = g.c3 * (_P2_B3[0] * (eso2[0] - x3)) * jnp.where(w2 != 0, 1.0, 0.0)
+        f2 = (-g1, -x2, -sf)
+        tau_lo = [g.a2 * f * z2 + g.a3 * -(dalpha2_dx2 * f) * z3 + eta_term * f for f in f2]
+        theta_min, theta_max, Gamma = g.theta_min, g.theta_max, g.Gamma
+        rate_lo = [_proj1(th[i], Gamma[i] * tau_lo[i], theta_min[i], theta_max[i]) for i in range(3)]
 
-        # Control law (40). g2 depends on s(x_v), i.e. on the sign of u; since theta4_hat g2 > 0,
-        # sign(u) is the sign of the numerator (D8).
-        g3v = g3(x1, x2, p)
-        g4v = g4(x1, x3, p)
-        numerator_a = theta_hat[4] * g3v + theta_hat[5] * g4v + alpha2dot_c - xe2_hat
+        # ---- computable part of alpha2dot, eq. (39) -------------------------------------------
+        # direction (x1d, dx1d, ddx1d, x1, x2, theta_hat_1..3, xe1hat) ->
+        # (dx1d, ddx1d, dddx1d, x2, x2dot_est, theta_rate_1..3, xe1_rate)
+        model2 = lever * x3 + theta_phi2  # f2 of ESO (24): dx_p/dx1 x3 + theta_hat^T phi2
+        x2dot_est = model2 + xe1_hat
+        xe1_rate = g.omega_o1**3 * (x1 - eso1[0])  # eq. (24), third line
+        dz1 = x2 - dx1d
+        dalpha1_t = ddx1d - g.k1 * dz1
+        ddalpha1_t = dddx1d - g.k1 * (x2dot_est - ddx1d)
+        dz2 = x2dot_est - dalpha1_t
+        dnum2 = (
+            (rate_lo[0] * g1 + th[0] * (dg1 * x2))
+            + (rate_lo[1] * x2 + th[1] * x2dot_est)
+            + (rate_lo[2] * sf + th[2] * (dsf * x2dot_est))
+            + ddalpha1_t - xe1_rate - g.k2 * dz2
+        )
+        alpha2dot_c = dnum2 / lever - num2 * (dlever * x2) / (lever * lever)
+
+        # ---- control law (40); the sign of the numerator gives s(x_v) (D8) -------------------
+        g3v = _g3_from_volumes(lever, V1, V2, x2, p)
+        g4v = _g4_from_volumes(V1, V2, x3, p)
+        numerator_a = th[4] * g3v + th[5] * g4v + alpha2dot_c - xe2_hat
         numerator_s = -g.k3 * z3
-        g2v = g2(numerator_a + numerator_s >= 0.0, x1, x3, p)
-        theta4 = jnp.maximum(theta_hat[3], g.theta4_floor)  # theta_min_4 = 0 divides by zero (D12)
+        g2v = _g2_from_volumes(numerator_a + numerator_s >= 0.0, x3, V1, V2, p)
+        theta4 = jnp.maximum(th[3], g.theta4_floor)  # theta_min_4 = 0 divides by zero (D12)
         g2_used = jnp.maximum(g2v, g.g2_floor)
-        guarded = (theta_hat[3] < g.theta4_floor) | (g2v < g.g2_floor)
+        guarded = (th[3] < g.theta4_floor) | (g2v < g.g2_floor)
         denominator = theta4 * g2_used
         u_a = numerator_a / denominator
         u_s = numerator_s / denominator
         u = u_a + u_s
 
-        # Adaptation (21) with the full tau (42), then the observers with u held over the sample.
-        tau = self.tau(u, z2, z3, dalpha2_dx2, x1, x2, x3, eso1, eso2)
-        theta_next = projected_update(theta_hat, Gamma, tau, theta_min, theta_max, self.Ts)
-        f2 = lever * x3 + theta_hat @ phi2(x1, x2, p)
-        f3 = theta_hat @ phi3(u, x1, x2, x3, p)
+        # ---- adaptation (21) with the full tau (42), observers with u held --------------------
+        f3 = (_g2_from_volumes(u >= 0.0, x3, V1, V2, p) * u, -g3v, -g4v)  # phi3_4..6
+        tau_hi = [g.a3 * f * z3 + chi_term * f for f in f3]
+        tau = tau_lo + tau_hi
+        theta_next = [
+            jnp.clip(th[i] + self.Ts * _proj1(th[i], Gamma[i] * tau[i], theta_min[i], theta_max[i]), theta_min[i], theta_max[i])
+            for i in range(6)
+        ]
+        model3 = th[3] * f3[0] + th[4] * f3[1] + th[5] * f3[2]  # f3 of ESO (25): theta_hat^T phi3
         new_state = ADRACState(
-            theta_hat=theta_next,
-            eso1=eso_step(state.d1, eso1, x1, state.y_prev[0], f2),
-            eso2=eso_step(state.d2, eso2, x3, state.y_prev[1], f3),
+            theta_hat=jnp.stack(theta_next),
+            eso1=eso_step(state.d1, eso1, x1, state.y_prev[0], model2),
+            eso2=eso_step(state.d2, eso2, x3, state.y_prev[1], model3),
             d1=state.d1,
             d2=state.d2,
             y_prev=jnp.stack([x1, x3]),
@@ -284,6 +331,12 @@ class ADRAC:
             "guarded": guarded,
         }
         return u, new_state, log
+
+
+def _proj1(theta_hat_i, v, lo, hi):
+    """:func:`projection` of eq. (20) for one component."""
+    block = ((theta_hat_i >= hi) & (v > 0)) | ((theta_hat_i <= lo) & (v < 0))
+    return jnp.where(block, 0.0, v)
 
 
 def adrac(gains: ADRACGains, model: PlantParams, Ts: float) -> ADRAC:

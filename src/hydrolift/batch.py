@@ -1,0 +1,359 @@
+"""Batches of runs in one compiled call, with the metrics of every run computed on the device.
+
+:func:`run_batch` runs many configurations (controllers and their gains, plant parameters, valves,
+disturbances, references of equal length) as one ``vmap`` of the simulation loop, sharded over
+the CPU devices when there are several. Each run's metrics are accumulated in the loop's carry
+(:data:`hydrolift.simulate.METRICS`), so a batch needs no trajectory memory; decimated
+trajectories are returned only when asked for (``log_every``). :func:`perturbed_plants` builds
+seeded sets of perturbed plant parameters.
+
+Using both cores
+----------------
+JAX shows one CPU device unless ``XLA_FLAGS`` contains
+``--xla_force_host_platform_device_count=N`` when its backend starts (before the first array
+is made). :func:`use_cpu_devices` adds it (call it before anything touches JAX's backend, e.g.
+right after ``import hydrolift``); ``benchmarks/bench.py`` and ``hydrolift bench`` do so. With
+N devices a batch is split into N equal shards that run in parallel; with one device it runs
+on one core.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .errors import ConfigError
+from .params import PlantParams, stack
+from .simulate import FLAGS, METRICS, Limits, Trajectory, _check_reference, _run_core
+
+__all__ = [
+    "BatchResult",
+    "run_batch",
+    "perturbed_plants",
+    "PERTURBED_FIELDS",
+    "use_cpu_devices",
+]
+
+PERTURBED_FIELDS = ("m", "J", "B", "Af", "beta_e", "kt", "Ct")
+"""Plant parameters that :func:`perturbed_plants` varies by default: the physical parameters
+behind theta of eq. (17) (and J). The geometry, areas, volumes and pressures are left nominal:
+the controller's model shares them."""
+
+
+def use_cpu_devices(n: int | None = None) -> int:
+    """Ask XLA for ``n`` host (CPU) devices (default: the number of cores), if still possible.
+
+    Adds ``--xla_force_host_platform_device_count=n`` to ``XLA_FLAGS`` unless it is already
+    there. This only takes effect if JAX's backend has not started yet; returns the number of
+    devices that JAX will show (or shows already).
+    """
+    if n is None:
+        n = os.cpu_count() or 1
+    from jax._src import xla_bridge
+
+    if not xla_bridge.backends_are_initialized():
+        flags = os.environ.get("XLA_FLAGS", "")
+        if "xla_force_host_platform_device_count" not in flags:
+            os.environ["XLA_FLAGS"] = (flags + f" --xla_force_host_platform_device_count={int(n)}").strip()
+    return jax.local_device_count()
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    """The result of :func:`run_batch`: per-run metrics, and optionally decimated trajectories.
+
+    Attributes
+    ----------
+    metrics : dict of numpy arrays
+        One entry per name of :data:`hydrolift.simulate.METRICS`, with the run index first:
+        ``max_abs_error_deg``, ``mean_abs_error_deg``, ``rms_error_deg`` (over every sample),
+        ``final_max_abs_error_deg``, ``final_rms_error_deg`` (over the last
+        ``round(final_fraction * N)`` samples), ``max_abs_u_V`` (deg and V; over the samples
+        before the fault of a faulted run), ``theta_in_bounds`` (bool: theta_hat inside
+        ``[theta_min, theta_max]`` at every such sample), ``theta_final`` (B, 6),
+        ``faulted`` (bool), ``fault_time`` (s, inf: none), ``first_flag_time`` (B, 7, in the
+        order of :data:`hydrolift.simulate.FLAGS`), ``guard_count`` (samples at which the
+        division guard of eq. 40 acted), ``valid_samples`` and ``final_samples`` (the number
+        of samples behind the statistics).
+    trajectories : Trajectory or None
+        Every ``log_every``-th sample of every run (arrays with the run index first), or None.
+    Ts, substeps, log_every, n_samples
+        The settings of the batch (``n_samples`` per run).
+    """
+
+    metrics: dict
+    trajectories: Trajectory | None
+    Ts: float
+    substeps: int
+    log_every: int | None
+    n_samples: int
+
+    def __len__(self) -> int:
+        return int(np.shape(self.metrics["faulted"])[0])
+
+    @property
+    def duration_s(self) -> float:
+        """Simulated time per run, s."""
+        return self.n_samples * self.Ts
+
+    def fault(self, i: int) -> str | None:
+        """Name of the first fatal flag of run ``i``, or None."""
+        from .simulate import FATAL_FLAGS
+
+        ft = np.asarray(self.metrics["first_flag_time"][i])
+        if not np.isfinite(self.metrics["fault_time"][i]):
+            return None
+        return min(FATAL_FLAGS, key=lambda name: ft[FLAGS.index(name)])
+
+    def table(self) -> list[dict[str, Any]]:
+        """One dict of plain Python values per run (JSON-ready; NaN and inf become None)."""
+
+        def py(v):
+            v = np.asarray(v)
+            if v.ndim:
+                return [py(x) for x in v]
+            if v.dtype == bool:
+                return bool(v)
+            if v.dtype.kind in "iu":
+                return int(v)
+            f = float(v)
+            return f if math.isfinite(f) else None
+
+        rows = []
+        for i in range(len(self)):
+            row = {"run": i}
+            for name in METRICS:
+                if name == "first_flag_time":
+                    ft = np.asarray(self.metrics[name][i])
+                    row["flags"] = {f: float(ft[j]) for j, f in enumerate(FLAGS) if np.isfinite(ft[j])}
+                else:
+                    row[name] = py(self.metrics[name][i])
+            row["fault"] = self.fault(i)
+            rows.append(row)
+        return rows
+
+
+def _is_batched_params(tree) -> bool:
+    """A parameter pytree (all leaves scalars for one run) carries a batch axis if a leaf has one."""
+    return any(np.ndim(leaf) >= 1 for leaf in jax.tree_util.tree_leaves(tree))
+
+
+def _batch_size(tree, axis) -> int | None:
+    if axis is None:
+        return None
+    sizes = {int(np.shape(leaf)[axis]) for leaf in jax.tree_util.tree_leaves(tree) if np.ndim(leaf) > axis}
+    if len(sizes) > 1:
+        raise ConfigError("batch", sorted(sizes), "arguments whose batch axes have one common length")
+    return sizes.pop() if sizes else None
+
+
+@lru_cache(maxsize=64)
+def _batch_function(in_axes: tuple, substeps: int, log_every: int | None, final_fraction: float, n_dev: int, default_x0: bool):
+    """The jitted batch function for one set of static settings (cached: one trace per setting)."""
+    ax_c, ax_p, ax_r, ax_v, ax_d, ax_l, ax_x = in_axes
+
+    def one(c, p, r, v, d, lim, xi, Ts):
+        if default_x0:
+            xi = None  # the arm at rest at x1d(0), computed inside the loop kernel (_run_core)
+        return _run_core(c, p, v, d, lim, r, xi, Ts, substeps=substeps, log_every=log_every, metrics=True,
+                         final_fraction=final_fraction)
+
+    vm = jax.vmap(one, in_axes=(ax_c, ax_p, ax_r, ax_v, ax_d, ax_l, None if default_x0 else ax_x, None))
+    if n_dev <= 1:
+        return jax.jit(vm)
+    from jax.sharding import Mesh, PartitionSpec as P
+
+    mesh = Mesh(np.array(jax.local_devices()[:n_dev]), ("runs",))
+
+    def spec(ax):
+        return P() if ax is None else P("runs")
+
+    specs = tuple(spec(a) for a in (ax_c, ax_p, ax_r, ax_v, ax_d, ax_l)) + (P() if default_x0 else spec(ax_x), P())
+    return jax.jit(jax.shard_map(vm, mesh=mesh, in_specs=specs, out_specs=P("runs"), check_vma=False))
+
+
+def _pad(tree, axis, total):
+    """Repeat the last run along ``axis`` up to ``total`` runs (padding for equal shards)."""
+    if axis is None:
+        return tree
+
+    def pad(a):
+        a = jnp.asarray(a)
+        extra = total - a.shape[axis]
+        if extra <= 0:
+            return a
+        last = jax.lax.slice_in_dim(a, a.shape[axis] - 1, a.shape[axis], axis=axis)
+        return jnp.concatenate([a, jnp.repeat(last, extra, axis=axis)], axis=axis)
+
+    return jax.tree_util.tree_map(pad, tree)
+
+
+def run_batch(
+    controllers,
+    plants: PlantParams,
+    references,
+    valves,
+    disturbances,
+    *,
+    Ts: float = 5.0e-4,
+    substeps: int = 4,
+    log_every: int | None = None,
+    x0=None,
+    limits: Limits | None = None,
+    in_axes: str | Sequence[int | None] = "auto",
+    final_fraction: float = 0.25,
+    devices: int | None = None,
+) -> BatchResult:
+    """Run a batch of closed-loop (or open-loop) configurations in one compiled call.
+
+    Parameters
+    ----------
+    controllers
+        A controller pytree (:class:`hydrolift.controllers.ADRAC`, ...), one for all runs or
+        stacked with :func:`hydrolift.params.stack` (ADRAC, ADRC and AC stack together: they
+        differ only in traced values).
+    plants, valves, disturbances
+        Parameter sets, shared or stacked.
+    references : (N, 4) or (B, N, 4) array
+        x1d and its first three derivatives at ``t = k Ts``; every run has N samples.
+    Ts : float
+        Sample time, s (the controllers' own Ts should be the same).
+    substeps : int
+        RK4 steps per sample (static: a new value compiles anew).
+    log_every : int, optional
+        None (default): metrics only. k: also return every k-th sample of every run as a
+        batched :class:`~hydrolift.simulate.Trajectory` (memory ``B N / k`` rows).
+    x0 : (4,) or (B, 4) array, optional
+        Initial states; default: each arm at rest at ``x1d(0)`` with the static pressures (7)-(8)
+        of its own plant.
+    limits : Limits, optional
+        Range and fault thresholds (shared or stacked).
+    in_axes : "auto" or 7 entries of 0/None
+        Which of ``(controllers, plants, references, valves, disturbances, limits, x0)`` carry
+        the run axis. "auto": a parameter set does if its leaves are arrays (an ADRAC family
+        controller likewise), ``references`` if it is 3-D, ``x0`` if it is 2-D; other
+        controllers (e.g. :class:`~hydrolift.controllers.OpenLoop`) need explicit in_axes.
+    final_fraction : float
+        Share of the samples, at the end, over which the final-window metrics are taken.
+    devices : int, optional
+        Number of CPU devices to shard the runs over (default: all local devices; the batch is
+        padded with copies of its last run to a multiple of it, and the copies dropped).
+
+    Returns
+    -------
+    BatchResult
+        ``metrics`` (NumPy, one row per run) and, with ``log_every``, ``trajectories``.
+
+    Notes
+    -----
+    Everything that varies between runs is a traced value: changing gains, parameters,
+    references (of the same length) or the controller among ADRAC, ADRC and AC reuses the
+    compiled function. A new batch size, sample count, ``substeps``, ``log_every`` or
+    ``in_axes`` compiles anew. The metrics match those computed with NumPy from full
+    single-run trajectories (tests/test_batch.py); for a faulted run they cover the samples
+    before the fault (``t < fault_time``).
+    """
+    if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+        raise ConfigError("substeps", substeps, "a whole number >= 1")
+    if log_every is not None and (isinstance(log_every, bool) or not isinstance(log_every, int) or log_every < 1):
+        raise ConfigError("log_every", log_every, "None (metrics only) or a whole number >= 1")
+    if not (isinstance(Ts, (int, float)) and np.isfinite(Ts) and Ts > 0):
+        raise ConfigError("Ts", Ts, "a positive sample time in s")
+    if not 0.0 < final_fraction <= 1.0:
+        raise ConfigError("final_fraction", final_fraction, "a share in (0, 1]")
+    limits = limits or Limits()
+    ref = references if isinstance(references, jax.Array) else np.asarray(references, dtype=float)
+    if ref.ndim == 3:
+        for r in (ref[0],):
+            _check_reference(r)
+    else:
+        ref = _check_reference(ref)
+    if in_axes == "auto":
+        def auto(tree):
+            return 0 if _is_batched_params(tree) else None
+
+        from .controllers.adrac import ADRAC
+
+        if isinstance(controllers, ADRAC):
+            ax_c = auto(controllers)
+        elif _is_batched_params(controllers) and not any(np.ndim(l) >= 1 for l in jax.tree_util.tree_leaves(controllers) if np.ndim(l) <= 1):
+            ax_c = 0
+        else:
+            ax_c = None
+        axes = (ax_c, auto(plants), 0 if ref.ndim == 3 else None, auto(valves), auto(disturbances), auto(limits),
+                None if x0 is None else (0 if np.ndim(x0) == 2 else None))
+    else:
+        axes = tuple(in_axes)
+        if len(axes) != 7 or any(a not in (0, None) for a in axes):
+            raise ConfigError("in_axes", in_axes, "'auto' or 7 entries, each 0 or None")
+    args = [controllers, plants, ref, valves, disturbances, limits, x0]
+    sizes = {s for s in (_batch_size(a, ax) for a, ax in zip(args, axes) if a is not None) if s is not None}
+    if len(sizes) > 1:
+        raise ConfigError("batch", sorted(sizes), "batched arguments of one common length (runs)")
+    B = sizes.pop() if sizes else 1
+    n_samples = int(np.shape(ref)[-2])
+    n_dev = jax.local_device_count() if devices is None else int(devices)
+    n_dev = max(1, min(n_dev, jax.local_device_count(), B))
+    total = -(-B // n_dev) * n_dev
+    if total != B:
+        args = [_pad(a, ax, total) if a is not None else None for a, ax in zip(args, axes)]
+    if B == 1 and all(a is None for a in axes):
+        # nothing batched: one run, as a batch of one
+        args = [jax.tree_util.tree_map(lambda l: jnp.asarray(l)[None], a) if (a is not None and i != 2) else a
+                for i, a in enumerate(args)]
+        args[2] = jnp.asarray(ref)[None]
+        axes = (0, 0, 0, 0, 0, 0, None if x0 is None else 0)
+        if x0 is not None:
+            args[6] = jnp.asarray(x0, dtype=float)[None]
+    default_x0 = x0 is None
+    if default_x0:
+        args[6] = jnp.zeros(())
+    fn = _batch_function(tuple(axes), substeps, log_every, float(final_fraction), n_dev, default_x0)
+    traj, mets = fn(*args, jnp.asarray(Ts, dtype=float))
+    mets = {k: np.asarray(v)[:B] for k, v in mets.items()}
+    if traj is not None:
+        traj = jax.tree_util.tree_map(lambda a: np.asarray(a)[:B], traj)
+        traj = dataclasses.replace(traj, Ts=float(Ts))
+    return BatchResult(metrics=mets, trajectories=traj, Ts=float(Ts), substeps=substeps, log_every=log_every,
+                       n_samples=n_samples)
+
+
+def perturbed_plants(
+    base: PlantParams,
+    n: int,
+    *,
+    spread: float = 0.2,
+    seed: int = 0,
+    fields: Sequence[str] = PERTURBED_FIELDS,
+    include_nominal: bool = False,
+) -> PlantParams:
+    """``n`` plant parameter sets around ``base``, stacked for :func:`run_batch`.
+
+    Each field in ``fields`` is multiplied by an independent factor drawn uniformly from
+    ``[1 - spread, 1 + spread]`` (``spread = 0.2``: +-20 %), from ``numpy.random.default_rng(seed)``,
+    so the same seed gives the same set. With ``include_nominal`` the first set is ``base``
+    itself. Every set is validated like a hand-built one.
+    """
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise ConfigError("n", n, "a whole number of plant sets >= 1")
+    if not (0.0 <= spread < 1.0):
+        raise ConfigError("spread", spread, "a relative spread in [0, 1)")
+    names = [f.name for f in dataclasses.fields(PlantParams)]
+    for f in fields:
+        if f not in names:
+            raise ConfigError("fields", f, f"names of PlantParams fields ({', '.join(names)})")
+    rng = np.random.default_rng(seed)
+    factors = rng.uniform(1.0 - spread, 1.0 + spread, size=(int(n), len(fields)))
+    if include_nominal:
+        factors[0] = 1.0
+    sets = [base.replace(**{f: float(getattr(base, f)) * float(factors[i, j]) for j, f in enumerate(fields)})
+            for i in range(int(n))]
+    return stack(sets)

@@ -1,0 +1,170 @@
+"""Speed benchmark of the simulator: one Case 1 run, and batches of perturbed plants.
+
+:func:`run_benchmark` measures, on this machine, in float64:
+
+* the first call of :func:`hydrolift.simulate` on Case 1 (40 s, ADRAC with the paper's gains and
+  parameters, default substeps), compilation included;
+* the same run after compilation, ``repeats`` times (median, min, max), and its real-time factor;
+* :func:`hydrolift.batch.run_batch` over ``b`` plants perturbed by up to +-20 % (seeded),
+  metrics only, for each batch size ``b`` (one untimed call first, which compiles).
+
+Everything is wall-clock time (``time.perf_counter``) around calls that block until the result
+is on the host. :func:`format_table` renders the result; ``benchmarks/bench.py`` and
+``hydrolift bench`` print it and write it as JSON. The machine is what it is: run it when the
+machine is quiet (the load average is in the result) and compare medians.
+"""
+
+from __future__ import annotations
+
+import os
+import resource
+import time
+from typing import Any, Sequence
+
+import numpy as np
+
+__all__ = ["run_benchmark", "format_table", "BENCHMARK_KEYS"]
+
+BENCHMARK_KEYS = (
+    "samples",
+    "substeps",
+    "compile_s",
+    "single_run_s",
+    "single_run_min_s",
+    "single_run_max_s",
+    "realtime_factor",
+    "batch_sizes",
+    "batch_run_s",
+    "batch_realtime_factor",
+    "peak_rss_MB",
+)
+"""The keys of :func:`run_benchmark`'s result, in order."""
+
+
+def _peak_rss_mb() -> float:
+    # ru_maxrss is in KiB on Linux (bytes on macOS)
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return float(rss) / (1024.0 * 1024.0 if os.uname().sysname == "Darwin" else 1024.0)
+
+
+def run_benchmark(batch_sizes: Sequence[int] = (1, 16, 256), repeats: int = 5, duration_s: float = 40.0,
+                  seed: int = 0) -> dict[str, Any]:
+    """Time one Case 1 run (compile and run) and batches of perturbed runs.
+
+    Parameters
+    ----------
+    batch_sizes : sequence of int
+        Numbers of runs per batch (each size compiles once, untimed, then is timed).
+    repeats : int
+        Timed repetitions of the single run (median, min and max are reported; at least 5 for
+        the median to mean much) and of each batch size.
+    duration_s : float
+        Simulated time per run, s (Case 1 lasts 40 s; a shorter run is its first part).
+    seed : int
+        Seed of the plant perturbations (:func:`hydrolift.batch.perturbed_plants`, +-20 %).
+
+    Returns
+    -------
+    dict
+        Exactly the keys of :data:`BENCHMARK_KEYS`: ``samples`` (per run), ``substeps``,
+        ``compile_s`` (first call of ``simulate``, compilation included), ``single_run_s``
+        (median after compilation), ``single_run_min_s``, ``single_run_max_s``,
+        ``realtime_factor`` (simulated time / single_run_s), ``batch_sizes``, ``batch_run_s``
+        (median wall time per batch, one per size), ``batch_realtime_factor`` (runs x simulated
+        time / wall time, one per size) and ``peak_rss_MB`` (peak resident memory of the
+        process).
+    """
+    import jax
+
+    import hydrolift as hl
+    from hydrolift.batch import perturbed_plants, run_batch
+    from hydrolift.reference import case1_reference
+
+    if repeats < 1:
+        raise ValueError("repeats must be >= 1")
+    ps = hl.load_plant_set("paper")
+    gains = hl.load_gains()
+    Ts = 5.0e-4
+    n = int(round(duration_s / Ts))
+    if n < 1:
+        raise ValueError("duration_s must be at least one sample time")
+    reference = case1_reference().evaluate(np.arange(n) * Ts)
+    ctrl = hl.adrac(gains, ps.plant, Ts)
+    substeps = _default_substeps()
+
+    def single():
+        tr = hl.simulate(ctrl, ps.plant, reference, valve=ps.valve, disturbance=ps.disturbance, Ts=Ts)
+        jax.block_until_ready(tr.x)
+        return tr
+
+    t0 = time.perf_counter()
+    single()
+    compile_s = time.perf_counter() - t0
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        single()
+        times.append(time.perf_counter() - t0)
+    single_run_s = float(np.median(times))
+
+    batch_run_s, batch_rt = [], []
+    for b in batch_sizes:
+        plants = perturbed_plants(ps.plant, int(b), seed=seed)
+
+        def batch():
+            return run_batch(ctrl, plants, reference, ps.valve, ps.disturbance, Ts=Ts, substeps=substeps)
+
+        batch()  # compiles
+        bt = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            batch()
+            bt.append(time.perf_counter() - t0)
+        med = float(np.median(bt))
+        batch_run_s.append(med)
+        batch_rt.append(int(b) * n * Ts / med)
+
+    return {
+        "samples": n,
+        "substeps": substeps,
+        "compile_s": compile_s,
+        "single_run_s": single_run_s,
+        "single_run_min_s": float(np.min(times)),
+        "single_run_max_s": float(np.max(times)),
+        "realtime_factor": n * Ts / single_run_s,
+        "batch_sizes": [int(b) for b in batch_sizes],
+        "batch_run_s": batch_run_s,
+        "batch_realtime_factor": batch_rt,
+        "peak_rss_MB": _peak_rss_mb(),
+    }
+
+
+def _default_substeps() -> int:
+    import inspect
+
+    from hydrolift.simulate import simulate
+
+    return int(inspect.signature(simulate).parameters["substeps"].default)
+
+
+def format_table(result: dict[str, Any]) -> str:
+    """A plain-text table of a :func:`run_benchmark` result."""
+    import jax
+
+    n, Ts = result["samples"], 5.0e-4
+    lines = [
+        f"hydrolift benchmark: Case 1, ADRAC, paper parameters, {n} samples ({n * Ts:g} s simulated), "
+        f"substeps {result['substeps']}, float64, {jax.local_device_count()} CPU device(s), "
+        f"load average {os.getloadavg()[0]:.2f}",
+        "",
+        f"{'first call (compile + run)':34s} {result['compile_s']:9.3f} s",
+        f"{'single run, median':34s} {result['single_run_s']:9.3f} s   (min {result['single_run_min_s']:.3f}, "
+        f"max {result['single_run_max_s']:.3f})",
+        f"{'real-time factor, single run':34s} {result['realtime_factor']:9.1f} x",
+        "",
+        f"{'runs per batch':>16s} {'wall time (s)':>14s} {'per run (ms)':>13s} {'real-time factor':>17s}",
+    ]
+    for b, t, rt in zip(result["batch_sizes"], result["batch_run_s"], result["batch_realtime_factor"]):
+        lines.append(f"{b:16d} {t:14.3f} {t / b * 1e3:13.2f} {rt:16.1f}x")
+    lines += ["", f"{'peak resident memory':34s} {result['peak_rss_MB']:9.1f} MB"]
+    return "\n".join(lines)
