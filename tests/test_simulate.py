@@ -338,10 +338,6 @@ def test_pressure_flags_and_fault_time(crossing, crossing_reference):
     assert not tr.valid_rows()[expected["pressure_out_of_range"] + 1 :].any()
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "simulate.py stamps a state flag at t + Ts = k*Ts + Ts, which for 26 of k = 0..4000 is one "
-    "ulp above the row time (k+1)*Ts (e.g. 703*Ts + Ts = 0.35200000000000004 > 704*Ts = 0.352), so "
-    "valid_rows() (t < fault_time) keeps the faulted row. Fix: stamp (k + 1) * Ts. Remove this mark then."))
 def test_valid_rows_exclude_the_faulted_row(crossing):
     """valid_rows() is True exactly for the rows before the first faulted state (row 704 here).
 
@@ -365,3 +361,21 @@ def test_u_bound_flag_at_application_time(sine):
     assert tr.flags() == {"u_out_of_bound": pytest.approx(1000 * TS, rel=1e-12)}
     assert tr.fault == "u_out_of_bound" and float(tr.fault_time) == pytest.approx(tr.t[1000], rel=1e-12)
     assert FLAGS.index("u_out_of_bound") == len(FLAGS) - 1
+
+
+def test_an_initial_state_out_of_range_is_flagged_at_t0():
+    """A run that starts outside [P_r, P_s] (by more than the fault margin) is flagged, and
+    faulted, at t = 0 exactly: the initial state is checked, not only the states reached."""
+    import jax.numpy as jnp
+
+    import hydrolift as hl
+
+    ps = hl.load_plant_set("paper")
+    n = 8
+    x0 = np.asarray(hl.equilibrium_state(0.2, ps.plant)).copy()
+    x0[2] = ps.plant.Ps + 2.0e6
+    tr = hl.simulate(hl.OpenLoop(jnp.zeros(n)), ps.plant, np.tile([0.2, 0.0, 0.0, 0.0], (n, 1)),
+                     valve=ps.valve, disturbance=ps.disturbance, Ts=TS, x0=x0).to_numpy()
+    assert tr.flags()["pressure_above_Ps"] == 0.0
+    assert tr.fault == "pressure_out_of_range" and float(tr.fault_time) == 0.0
+    assert not tr.valid_rows().any()

@@ -511,7 +511,12 @@ def _run_core(controller, plant, valve, disturbance, limits, reference, x0, Ts, 
         # the state reached at t + Ts is checked then (its chamber volumes are those of the next
         # sample's first stage; here they are recomputed), u when it is applied, at t.
         flags_now = _flags(x_next, u, plant, limits, _volumes(xn[0], consts))
-        when = jnp.where(when_mask, t, t + Ts)
+        # (k + 1) Ts, not t + Ts: the stamp must equal the time of the row that holds the state
+        # (k Ts + Ts can be one ulp above it, which would keep the faulted row "valid").
+        when = jnp.where(when_mask, t, (k + 1) * Ts)
+        # the initial state is checked too (at t = 0), not only the states the run reaches
+        flags_start = (k == 0) & _flags(x, u, plant, limits, _volumes(xs[0], consts))
+        first = jnp.where(flags_start & jnp.isinf(first) & in_run, t, first)
         first = jnp.where(flags_now & jnp.isinf(first) & in_run, when, first)
         if metrics:
             fault_now = jnp.min(jnp.where(_FATAL_MASK, first, jnp.inf))
@@ -587,7 +592,14 @@ def _run_core(controller, plant, valve, disturbance, limits, reference, x0, Ts, 
     return traj, mets
 
 
-@partial(jax.jit, static_argnames=("substeps", "log_every"))
+COMPILER_OPTIONS = {"xla_disable_hlo_passes": "while-loop-invariant-code-motion"}
+"""XLA options of the simulation's jitted functions. Loop-invariant code motion would move the
+parameter-only parts of the loop body (products of parameters, the controller's constants) out
+of the loop, where each becomes a separately compiled kernel (~30 ms of compile time each); in
+the loop kernel they cost a few ns per sample."""
+
+
+@partial(jax.jit, static_argnames=("substeps", "log_every"), compiler_options=COMPILER_OPTIONS)
 def _run(controller, plant, valve, disturbance, limits, reference, x0, Ts, *, substeps: int, log_every: int):
     traj, _ = _run_core(controller, plant, valve, disturbance, limits, reference, x0, Ts, substeps=substeps,
                         log_every=log_every, metrics=False)
