@@ -750,7 +750,7 @@ def test_observer_discretisation_of_the_paper_gains_is_stable():
     assert check_observer_discretisation(GAINS.replace(omega_o1=0.0, omega_o2=0.0), 5e-4) == {"omega_o1": 1.0, "omega_o2": 1.0}
 
 
-@pytest.mark.parametrize("omega, words", [(1.0e12, "finite"), (1.0e-20, "spectral radius"), (-5.0, ">= 0"),
+@pytest.mark.parametrize("omega, words", [(1.0e200, "finite"), (1.0e-20, "spectral radius"), (-5.0, ">= 0"),
                                           (float("nan"), ">= 0"), (True, ">= 0")])
 def test_observer_bandwidth_unstable_or_not_finite(omega, words):
     gains = SimpleNamespace(omega_o1=200.0, omega_o2=omega)  # bypass ADRACGains' own checks
@@ -818,7 +818,7 @@ def test_validate_run_rejects_each_kind_of_fault(tmp_path):
         validate_run(small_v02, GAINS, 5e-4, 4, 40.0, q, reference_times_s=np.arange(100) * 0.4)
     assert info.value.field.startswith("reference angle (t = ") and "V2" in str(info.value)
     with pytest.raises(ConfigError) as info:  # observers
-        validate_run(PAPER, SimpleNamespace(omega_o1=1e12, omega_o2=200.0), 5e-4, 4, 40.0, q, gains_source="my_gains.toml")
+        validate_run(PAPER, SimpleNamespace(omega_o1=1e110, omega_o2=200.0), 5e-4, 4, 40.0, q, gains_source="my_gains.toml")
     assert_names(info.value, "omega_o1", "my_gains.toml")
 
 

@@ -599,11 +599,25 @@ of the loop, where each becomes a separately compiled kernel (~30 ms of compile 
 the loop kernel they cost a few ns per sample."""
 
 
-@partial(jax.jit, static_argnames=("substeps", "log_every"), compiler_options=COMPILER_OPTIONS)
-def _run(controller, plant, valve, disturbance, limits, reference, x0, Ts, *, substeps: int, log_every: int):
+def _run_impl(controller, plant, valve, disturbance, limits, reference, x0, Ts, *, substeps: int, log_every: int):
     traj, _ = _run_core(controller, plant, valve, disturbance, limits, reference, x0, Ts, substeps=substeps,
                         log_every=log_every, metrics=False)
     return traj
+
+
+_run_tuned = jax.jit(_run_impl, static_argnames=("substeps", "log_every"), compiler_options=COMPILER_OPTIONS)
+# JAX accepts compiler options only on a top-level jit: inside a user's own jit, grad or vmap the
+# same function is traced without them (the results are identical; only compile time differs).
+_run_nested = jax.jit(_run_impl, static_argnames=("substeps", "log_every"))
+
+
+def _run(*args, **kwargs):
+    top_level = not any(
+        isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(args))
+    return (_run_tuned if top_level else _run_nested)(*args, **kwargs)
+
+
+_run._cache_size = lambda: _run_tuned._cache_size() + _run_nested._cache_size()  # compilations so far
 
 
 _equilibrium = jax.jit(equilibrium_state)  # one small compilation instead of a dozen eager ops
