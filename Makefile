@@ -5,7 +5,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 OUT ?= out/reproduce
 
-.PHONY: test reproduce bench setup clean
+.PHONY: test test-explore reproduce bench setup clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -17,6 +17,10 @@ setup: $(VENV)/.installed
 
 test: $(VENV)/.installed
 	$(PY) -m pytest -q
+
+# the property tests with fresh random examples (make test draws the same ones every run)
+test-explore: $(VENV)/.installed
+	HYPOTHESIS_PROFILE=explore $(PY) -m pytest -q $(addprefix tests/,test_adrac.py test_config_errors.py test_io.py test_plant.py test_reference.py test_valve.py)
 
 # out/reproduce is hydrolift's own output folder: --force lets a second `make reproduce` replace it.
 reproduce: $(VENV)/.installed

@@ -167,7 +167,7 @@ def test_no_recompilation_when_gains_parameters_reference_or_controller_change(c
     the jitted batch function's cache keeps one entry and no new one is traced."""
     plants = perturbed_plants(PS.plant, 2, seed=1)
     run_batch(CTRLS[0], plants, REF, PS.valve, PS.disturbance, Ts=TS)
-    fn = _batch_function((None, 0, None, None, None, None, None), 4, None, 0.25, min(2, jax.local_device_count()), True)
+    fn = _batch_function((None, 0, None, None, None, None, None), 4, None, 0.25, 1, True)  # 2 runs: one device
     assert fn._cache_size() == 1
     traced = _batch_function.cache_info().currsize
     other_gains = GAINS.replace(k1=150.0, k2=40.0, Gamma=(2e-4, 5.0, 1e-3, 1e-9, 1e6, 1e-7))

@@ -128,7 +128,9 @@ def _toml_str(s: str) -> str:
 def _key_lines(text: str):
     """[(line index, table, key)] of the ``key = value`` lines."""
     out, table = [], None
-    for i, line in enumerate(text.splitlines()):
+    # split on "\n" only, as mutated() does: splitlines() also splits on the U+2028, U+0085, \x1c ... that a
+    # drawn string value may hold, and the indices would then not be those of mutated()'s lines
+    for i, line in enumerate(text.split("\n")):
         head = re.match(r"^\s*\[([^\]]+)\]", line)
         if head:
             table = head.group(1).strip()

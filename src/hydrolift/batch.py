@@ -32,7 +32,7 @@ import numpy as np
 
 from .errors import ConfigError
 from .params import PlantParams, stack
-from .simulate import FLAGS, METRICS, Limits, Trajectory, _check_reference, _run_core
+from .simulate import COMPILER_OPTIONS, FLAGS, METRICS, Limits, Trajectory, _check_reference, _run_core
 
 __all__ = [
     "BatchResult",
@@ -41,6 +41,9 @@ __all__ = [
     "PERTURBED_FIELDS",
     "use_cpu_devices",
 ]
+
+MIN_LANES = 8
+"""Smallest number of runs per device when :func:`run_batch` chooses the device count itself."""
 
 PERTURBED_FIELDS = ("m", "J", "B", "Af", "beta_e", "kt", "Ct")
 """Plant parameters that :func:`perturbed_plants` varies by default: the physical parameters
@@ -168,7 +171,7 @@ def _batch_function(in_axes: tuple, substeps: int, log_every: int | None, final_
 
     vm = jax.vmap(one, in_axes=(ax_c, ax_p, ax_r, ax_v, ax_d, ax_l, None if default_x0 else ax_x, None))
     if n_dev <= 1:
-        return jax.jit(vm)
+        return jax.jit(vm, compiler_options=COMPILER_OPTIONS)
     from jax.sharding import Mesh, PartitionSpec as P
 
     mesh = Mesh(np.array(jax.local_devices()[:n_dev]), ("runs",))
@@ -177,7 +180,8 @@ def _batch_function(in_axes: tuple, substeps: int, log_every: int | None, final_
         return P() if ax is None else P("runs")
 
     specs = tuple(spec(a) for a in (ax_c, ax_p, ax_r, ax_v, ax_d, ax_l)) + (P() if default_x0 else spec(ax_x), P())
-    return jax.jit(jax.shard_map(vm, mesh=mesh, in_specs=specs, out_specs=P("runs"), check_vma=False))
+    return jax.jit(jax.shard_map(vm, mesh=mesh, in_specs=specs, out_specs=P("runs"), check_vma=False),
+                   compiler_options=COMPILER_OPTIONS)
 
 
 def _pad(tree, axis, total):
@@ -244,8 +248,9 @@ def run_batch(
     final_fraction : float
         Share of the samples, at the end, over which the final-window metrics are taken.
     devices : int, optional
-        Number of CPU devices to shard the runs over (default: all local devices; the batch is
-        padded with copies of its last run to a multiple of it, and the copies dropped).
+        Number of CPU devices to shard the runs over (default: all local devices, but at least
+        :data:`MIN_LANES` runs per device). The batch is padded with copies of its last run to a
+        multiple of it, and the copies dropped.
 
     Returns
     -------
@@ -272,8 +277,7 @@ def run_batch(
     limits = limits or Limits()
     ref = references if isinstance(references, jax.Array) else np.asarray(references, dtype=float)
     if ref.ndim == 3:
-        for r in (ref[0],):
-            _check_reference(r)
+        _check_reference(ref[0])
     else:
         ref = _check_reference(ref)
     if in_axes == "auto":
@@ -282,12 +286,9 @@ def run_batch(
 
         from .controllers.adrac import ADRAC
 
-        if isinstance(controllers, ADRAC):
-            ax_c = auto(controllers)
-        elif _is_batched_params(controllers) and not any(np.ndim(l) >= 1 for l in jax.tree_util.tree_leaves(controllers) if np.ndim(l) <= 1):
-            ax_c = 0
-        else:
-            ax_c = None
+        # an ADRAC-family controller has scalar leaves only; others (OpenLoop: an input array)
+        # are taken as shared unless in_axes says otherwise
+        ax_c = auto(controllers) if isinstance(controllers, ADRAC) else None
         axes = (ax_c, auto(plants), 0 if ref.ndim == 3 else None, auto(valves), auto(disturbances), auto(limits),
                 None if x0 is None else (0 if np.ndim(x0) == 2 else None))
     else:
@@ -300,8 +301,12 @@ def run_batch(
         raise ConfigError("batch", sorted(sizes), "batched arguments of one common length (runs)")
     B = sizes.pop() if sizes else 1
     n_samples = int(np.shape(ref)[-2])
-    n_dev = jax.local_device_count() if devices is None else int(devices)
-    n_dev = max(1, min(n_dev, jax.local_device_count(), B))
+    if devices is None:
+        # at least MIN_LANES runs per device: a narrow vmap vectorises poorly, and splitting a
+        # small batch costs more than it saves (measured: 3 runs take 2x longer on 2 devices)
+        n_dev = max(1, min(jax.local_device_count(), B // MIN_LANES))
+    else:
+        n_dev = max(1, min(int(devices), jax.local_device_count(), B))
     total = -(-B // n_dev) * n_dev
     if total != B:
         args = [_pad(a, ax, total) if a is not None else None for a, ax in zip(args, axes)]

@@ -75,6 +75,12 @@ def _expm(M):
     norm range) takes about 2 s to compile per call site, ~80 % of a simulation's compile time.
     """
     n = M.shape[-1]
+
+    def matmul(X, Y):
+        # products written as multiply-and-sum: a (vmapped, batched) dot can become an XNNPACK
+        # custom fusion on XLA:CPU, which would keep the simulation loop out of its single kernel
+        return jnp.sum(X[:, :, None] * Y[None, :, :], axis=1)
+
     norm = jnp.max(jnp.sum(jnp.abs(M), axis=0))
     s = jnp.maximum(0.0, jnp.ceil(jnp.log2(jnp.where(norm > 0, norm, 1.0) / _TAYLOR_THETA)))
     s = jnp.where(jnp.isfinite(s), s, 0.0)
@@ -82,8 +88,8 @@ def _expm(M):
     eye = jnp.eye(n, dtype=M.dtype)
     E = eye
     for k in range(_TAYLOR_DEGREE, 0, -1):  # Horner: I + A/1 (I + A/2 (I + ... ))
-        E = eye + (A @ E) / k
-    return jax.lax.fori_loop(0, s.astype(jnp.int32), lambda i, X: X @ X, E)
+        E = eye + matmul(A, E) / k
+    return jax.lax.fori_loop(0, s.astype(jnp.int32), lambda i, X: matmul(X, X), E)
 
 
 def discretise(order: int, omega, input_row: int, Ts) -> ESODiscretisation:

@@ -515,7 +515,9 @@ def _run_core(controller, plant, valve, disturbance, limits, reference, x0, Ts, 
         # (k Ts + Ts can be one ulp above it, which would keep the faulted row "valid").
         when = jnp.where(when_mask, t, (k + 1) * Ts)
         # the initial state is checked too (at t = 0), not only the states the run reaches
-        flags_start = (k == 0) & _flags(x, u, plant, limits, _volumes(xs[0], consts))
+        # (under a cond: evaluated at the first sample only)
+        flags_start = jax.lax.cond(k == 0, lambda _: _flags(x, u, plant, limits, _volumes(xs[0], consts)),
+                                   lambda _: jnp.zeros((len(FLAGS),), bool), None)
         first = jnp.where(flags_start & jnp.isinf(first) & in_run, t, first)
         first = jnp.where(flags_now & jnp.isinf(first) & in_run, when, first)
         if metrics:

@@ -231,8 +231,9 @@ class ADRAC:
         xp = L - p.L2
         V1, V2 = p.V01 + p.A1 * xp, p.V02 - p.A2 * xp
         # cos and sin of x1 + beta0 by the addition formula (beta0 - q0 is a constant of the run)
-        cb = cq * jnp.cos(p.beta0 - p.q0) - sq * jnp.sin(p.beta0 - p.q0)
-        sb = sq * jnp.cos(p.beta0 - p.q0) + cq * jnp.sin(p.beta0 - p.q0)
+        s0, c0 = _sincos(p.beta0 - p.q0)
+        cb = cq * c0 - sq * s0
+        sb = sq * c0 + cq * s0
         g1 = p.g * p.L4 * cb  # eq. (10)
         dg1 = -(p.g * p.L4 * sb)
         sx = p.Sf_slope * x2
