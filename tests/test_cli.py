@@ -387,3 +387,26 @@ def test_bench_does_not_overwrite_an_existing_json(tmp_path, capsys):
     assert run(["bench", "--json", str(target), "--batch-sizes", "1", "--repeats", "1", "--duration", "0.01"]) == 2
     assert "--force" in one_error_line(capsys.readouterr().err)
     assert target.read_text() == "{\"mine\": 1}\n"
+
+
+def test_bench_writes_the_issue_keys_consistently(tmp_path, capsys):
+    """`hydrolift bench --json` on a short run: every key of BENCHMARK_KEYS, in order, and figures
+    that agree with each other (real-time factors from the medians, min <= median <= max)."""
+    from hydrolift.bench import BENCHMARK_KEYS
+
+    target = tmp_path / "bench.json"
+    assert run(["bench", "--json", str(target), "--batch-sizes", "1,3", "--repeats", "3", "--duration", "0.05"]) == 0
+    out = capsys.readouterr().out
+    result = json.loads(target.read_text())
+    assert tuple(result) == BENCHMARK_KEYS
+    Ts = 5e-4
+    assert result["samples"] == 100 and result["substeps"] == 4
+    assert result["single_run_min_s"] <= result["single_run_s"] <= result["single_run_max_s"]
+    assert result["realtime_factor"] == pytest.approx(100 * Ts / result["single_run_s"], rel=1e-12)
+    assert result["batch_sizes"] == [1, 3] and len(result["batch_run_s"]) == 2
+    for b, t, rt in zip(result["batch_sizes"], result["batch_run_s"], result["batch_realtime_factor"]):
+        assert rt == pytest.approx(b * 100 * Ts / t, rel=1e-12)
+    assert result["controllers"] == ["ADRAC", "ADRC", "AC"]
+    assert result["controllers_batch_s"] > 0 and result["controllers_singles_s"] > 0
+    assert result["peak_rss_MB"] > 50  # the JAX runtime alone is larger: a unit slip (bytes, GiB) would show
+    assert "real-time factor" in out and "ADRAC+ADRC+AC" in out

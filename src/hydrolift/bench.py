@@ -6,7 +6,9 @@
   parameters, default substeps), compilation included;
 * the same run after compilation, ``repeats`` times (median, min, max), and its real-time factor;
 * :func:`hydrolift.batch.run_batch` over ``b`` plants perturbed by up to +-20 % (seeded),
-  metrics only, for each batch size ``b`` (one untimed call first, which compiles).
+  metrics only, for each batch size ``b`` (one untimed call first, which compiles);
+* ADRAC, ADRC and AC on Case 1 in one :func:`~hydrolift.batch.run_batch` call (metrics only)
+  against the three as three :func:`hydrolift.simulate` calls one after another (full logs).
 
 Everything is wall-clock time (``time.perf_counter``) around calls that block until the result
 is on the host. :func:`format_table` renders the result; ``benchmarks/bench.py`` and
@@ -37,8 +39,13 @@ BENCHMARK_KEYS = (
     "batch_run_s",
     "batch_realtime_factor",
     "peak_rss_MB",
+    "controllers",
+    "controllers_batch_s",
+    "controllers_singles_s",
+    "load_average_start",
+    "load_average_end",
 )
-"""The keys of :func:`run_benchmark`'s result, in order."""
+"""The keys of :func:`run_benchmark`'s result, in order (those the benchmark issue names first)."""
 
 
 def _peak_rss_mb() -> float:
@@ -71,17 +78,22 @@ def run_benchmark(batch_sizes: Sequence[int] = (1, 16, 256), repeats: int = 5, d
         (median after compilation), ``single_run_min_s``, ``single_run_max_s``,
         ``realtime_factor`` (simulated time / single_run_s), ``batch_sizes``, ``batch_run_s``
         (median wall time per batch, one per size), ``batch_realtime_factor`` (runs x simulated
-        time / wall time, one per size) and ``peak_rss_MB`` (peak resident memory of the
-        process).
+        time / wall time, one per size), ``peak_rss_MB`` (peak resident memory of the process,
+        which includes the largest batch), ``controllers`` (the names ADRAC, ADRC, AC),
+        ``controllers_batch_s`` (median of the three in one batched call),
+        ``controllers_singles_s`` (median of the three single runs one after another) and the
+        1-minute load averages at the start and at the end.
     """
     import jax
 
     import hydrolift as hl
     from hydrolift.batch import perturbed_plants, run_batch
+    from hydrolift.params import stack
     from hydrolift.reference import case1_reference
 
     if repeats < 1:
         raise ValueError("repeats must be >= 1")
+    load_start = os.getloadavg()[0]
     ps = hl.load_plant_set("paper")
     gains = hl.load_gains()
     Ts = 5.0e-4
@@ -124,6 +136,28 @@ def run_benchmark(batch_sizes: Sequence[int] = (1, 16, 256), repeats: int = 5, d
         batch_run_s.append(med)
         batch_rt.append(int(b) * n * Ts / med)
 
+    # the paper's three controllers: one batched call against three single runs
+    trio = [hl.adrac(gains, ps.plant, Ts), hl.adrc(gains, ps.plant, Ts), hl.ac(gains, ps.plant, Ts)]
+    trio_stacked = stack(trio)
+
+    def trio_batch():
+        return run_batch(trio_stacked, ps.plant, reference, ps.valve, ps.disturbance, Ts=Ts, substeps=substeps)
+
+    def trio_singles():
+        for c in trio:
+            jax.block_until_ready(hl.simulate(c, ps.plant, reference, valve=ps.valve, disturbance=ps.disturbance,
+                                              Ts=Ts).x)
+
+    trio_s = {}
+    for name, fn in (("batch", trio_batch), ("singles", trio_singles)):
+        fn()  # compiles (the singles share the single run's compilation)
+        tt = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            fn()
+            tt.append(time.perf_counter() - t0)
+        trio_s[name] = float(np.median(tt))
+
     return {
         "samples": n,
         "substeps": substeps,
@@ -136,6 +170,11 @@ def run_benchmark(batch_sizes: Sequence[int] = (1, 16, 256), repeats: int = 5, d
         "batch_run_s": batch_run_s,
         "batch_realtime_factor": batch_rt,
         "peak_rss_MB": _peak_rss_mb(),
+        "controllers": ["ADRAC", "ADRC", "AC"],
+        "controllers_batch_s": trio_s["batch"],
+        "controllers_singles_s": trio_s["singles"],
+        "load_average_start": load_start,
+        "load_average_end": os.getloadavg()[0],
     }
 
 
@@ -155,7 +194,7 @@ def format_table(result: dict[str, Any]) -> str:
     lines = [
         f"hydrolift benchmark: Case 1, ADRAC, paper parameters, {n} samples ({n * Ts:g} s simulated), "
         f"substeps {result['substeps']}, float64, {jax.local_device_count()} CPU device(s), "
-        f"load average {os.getloadavg()[0]:.2f}",
+        f"load average {result['load_average_start']:.2f} at the start, {result['load_average_end']:.2f} at the end",
         "",
         f"{'first call (compile + run)':34s} {result['compile_s']:9.3f} s",
         f"{'single run, median':34s} {result['single_run_s']:9.3f} s   (min {result['single_run_min_s']:.3f}, "
@@ -166,5 +205,11 @@ def format_table(result: dict[str, Any]) -> str:
     ]
     for b, t, rt in zip(result["batch_sizes"], result["batch_run_s"], result["batch_realtime_factor"]):
         lines.append(f"{b:16d} {t:14.3f} {t / b * 1e3:13.2f} {rt:16.1f}x")
-    lines += ["", f"{'peak resident memory':34s} {result['peak_rss_MB']:9.1f} MB"]
+    lines += [
+        "",
+        f"{'ADRAC+ADRC+AC, one batched call':34s} {result['controllers_batch_s']:9.3f} s   (metrics only)",
+        f"{'ADRAC+ADRC+AC, three single runs':34s} {result['controllers_singles_s']:9.3f} s   (full logs)",
+        "",
+        f"{'peak resident memory':34s} {result['peak_rss_MB']:9.1f} MB",
+    ]
     return "\n".join(lines)
