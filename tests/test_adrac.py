@@ -110,6 +110,89 @@ def test_alpha2_depends_on_theta_hat_1_to_3_only():
     assert np.all(np.asarray(grad)[3:] == 0.0) and np.all(np.asarray(grad)[:3] != 0.0)
 
 
+def _random_controller_states(n, seed=0):
+    """Measured states near the equilibrium, references, and controller states (theta_hat
+    anywhere in its box, observers off the measurement) at which to check one step."""
+    from hydrolift.plant import equilibrium_state
+
+    rng = np.random.default_rng(seed)
+    ctrl = hl.adrac(GAINS, PS.plant, TS)
+    for _ in range(n):
+        q = rng.uniform(0.05, 0.75)
+        x = np.array(equilibrium_state(q, PS.plant))
+        x[1] = rng.normal(0, 0.02)
+        x[2:] += rng.normal(0, 2e5, 2)
+        ref = jnp.array([q + rng.normal(0, 1e-3), rng.normal(0, 0.03), rng.normal(0, 0.03), rng.normal(0, 0.05)])
+        state = ctrl.init(0.0, jnp.asarray(x), ref)
+        x3 = float(state.eso2[0])
+        state = state._replace(
+            theta_hat=jnp.asarray(LO + rng.uniform(0, 1, 6) * (HI - LO)),
+            eso1=jnp.array([x[0] + rng.normal(0, 1e-4), x[1] + rng.normal(0, 1e-3), rng.normal(0, 0.3)]),
+            eso2=jnp.array([x3 * (1 + rng.normal(0, 1e-3)), rng.normal(0, 20.0)]),
+            y_prev=jnp.array([x[0] - rng.normal(0, 1e-5), x3 * (1 + rng.normal(0, 1e-4))]),
+        )
+        yield ctrl, state, jnp.asarray(x), ref
+
+
+def test_step_is_the_composition_of_alpha2_tau_projection_and_observers():
+    """One ADRAC step equals eqs. (34)-(42), (21), (24)-(25) composed from their separate
+    implementations: z3 from alpha2, alpha2dot_c a jax.jvp of alpha2 along (39)'s direction,
+    u of (40) with g2-g4 of hydrolift.reduced (libm sine and cosine), theta_hat+ from tau (42)
+    and projected_update (21), the observers from eso_step. 30 random states; relative errors
+    below 1e-10 (the step's polynomial sine/cosine differ from libm by 1 ulp)."""
+    from hydrolift.observers import eso_step
+    from hydrolift.plant import stroke_gradient
+    from hydrolift.reduced import g2, g3, g4, phi2, phi3, x3_from_pressures
+
+    p = PS.plant
+    worst = dict(alpha2dot_c=0.0, u=0.0, theta=0.0, eso=0.0)
+    for ctrl, state, x, ref in _random_controller_states(30):
+        u, new, log = ctrl.step(state, 0.0, x, ref)
+        x1, x2 = x[0], x[1]
+        x3 = x3_from_pressures(x[2], x[3], p)
+        th, eso1, eso2 = state.theta_hat, state.eso1, state.eso2
+        primals = (ref[:3], x1, x2, th, eso1[2])
+        a2, da2_dx2 = jax.jvp(ctrl.alpha2, primals, (jnp.zeros(3), 0.0, 1.0, jnp.zeros(6), 0.0))
+        z3 = x3 - a2
+        tau = ctrl.tau(u, log["z2"], z3, da2_dx2, x1, x2, x3, eso1, eso2)
+        rate = projection(th, GAMMA * tau, LO, HI).at[3:].set(0.0)  # alpha2 has no theta_4..6
+        model2 = stroke_gradient(x1, p) * x3 + th @ phi2(x1, x2, p)
+        _, a2dot_c = jax.jvp(ctrl.alpha2, primals, (ref[1:], x2, model2 + eso1[2], rate, GAINS.omega_o1**3 * (x1 - eso1[0])))
+        numerator = th[4] * g3(x1, x2, p) + th[5] * g4(x1, x3, p) + a2dot_c - eso2[1] - GAINS.k3 * z3
+        u_ref = numerator / (max(th[3], GAINS.theta4_floor) * max(g2(numerator >= 0, x1, x3, p), GAINS.g2_floor))
+        theta_ref = projected_update(th, GAMMA, tau, LO, HI, TS)
+        eso1_ref = eso_step(state.d1, eso1, x1, state.y_prev[0], model2)
+        eso2_ref = eso_step(state.d2, eso2, x3, state.y_prev[1], th @ phi3(u, x1, x2, x3, p))
+        rel = lambda a, b: float(jnp.max(jnp.abs(a - b) / jnp.maximum(jnp.abs(b), 1e-300)))
+        worst["alpha2dot_c"] = max(worst["alpha2dot_c"], rel(log["alpha2dot_c"], a2dot_c))
+        worst["u"] = max(worst["u"], rel(u, u_ref))
+        worst["theta"] = max(worst["theta"], float(jnp.max(jnp.abs(new.theta_hat - theta_ref) / (HI - LO))))
+        worst["eso"] = max(worst["eso"], rel(new.eso1, eso1_ref), rel(new.eso2, eso2_ref))
+        assert float(log["z3"]) == pytest.approx(float(z3), rel=1e-10, abs=1e-6)
+    assert all(v < 1e-10 for v in worst.values()), worst
+
+
+def test_division_guard_acts_and_is_counted_only_when_theta4_is_below_its_floor():
+    """theta_hat_4 = 0 (the paper's lower bound) would divide eq. (40) by zero: the step divides by
+    theta4_floor instead, logs guarded = True and adds 1 to guard_count; u is then
+    numerator / (theta4_floor g2). At an interior theta_hat_4 the guard does not act."""
+    from hydrolift.reduced import g2
+
+    ctrl, state, x, ref = next(_random_controller_states(1, seed=5))
+    th0 = state.theta_hat.at[3].set(0.0)
+    u0, new0, log0 = ctrl.step(state._replace(theta_hat=th0), 0.0, x, ref)
+    u1, new1, log1 = ctrl.step(new0._replace(theta_hat=state.theta_hat), 0.0, x, ref)
+    assert bool(log0["guarded"]) and int(new0.guard_count) == 1
+    assert not bool(log1["guarded"]) and int(new1.guard_count) == 1
+    from hydrolift.reduced import g3, g4
+
+    th, p = th0, PS.plant
+    numerator = (th[4] * g3(x[0], x[1], p) + th[5] * g4(x[0], log0["x3"], p) + log0["alpha2dot_c"]
+                 - state.eso2[1] - GAINS.k3 * log0["z3"])
+    expected = numerator / (GAINS.theta4_floor * max(float(g2(numerator >= 0, x[0], log0["x3"], p)), GAINS.g2_floor))
+    assert np.isfinite(float(u0)) and float(u0) == pytest.approx(float(expected), rel=1e-10)
+
+
 # ---- the three controllers as one function, and the closed loop -------------------------------
 
 def test_baselines_are_adrac_with_other_parameters():
@@ -148,8 +231,11 @@ def test_case1_closed_loop_is_bounded_and_estimates_stay_in_bounds(case1_runs):
 
 
 def test_case1_baselines_are_worse_than_adrac(case1_runs):
-    """The RMS tracking error over the run: ADRAC below AC (the disturbance compensation helps
-    by a wide margin). The ADRAC-versus-ADRC ordering is measured and reported by the
-    reproduction (docs/claims.md); here only the robust part of the paper's claim is asserted."""
-    rms = [np.sqrt(np.mean(np.degrees(case1_runs.select(i).error) ** 2)) for i in range(3)]
-    assert rms[0] < rms[2]
+    """The paper's order ADRAC < ADRC < AC of the tracking error over Case 1, on the RMS and the
+    maximum. ADRAC's margin over ADRC is 7 % (RMS) and 8 % (max) (docs/claims.md), far above
+    the 1e-9 relative by which round-off moves these statistics; AC is ~45x worse."""
+    errs = [np.degrees(case1_runs.select(i).error) for i in range(3)]
+    rms = [np.sqrt(np.mean(e**2)) for e in errs]
+    peak = [np.max(np.abs(e)) for e in errs]
+    assert rms[0] < 0.97 * rms[1] and rms[1] < 0.1 * rms[2], rms
+    assert peak[0] < 0.97 * peak[1] and peak[1] < peak[2], peak

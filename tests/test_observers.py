@@ -1,6 +1,8 @@
 """The extended state observers (24)-(25): the exact discretisation, its stability at
 omega Ts = 0.1, and convergence to a known disturbance with a derived error bound."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -146,7 +148,14 @@ def _l1_norm(A, B, C, t_end=0.2, n=40001):
     """Integral of |C expm(A t) B| over [0, t_end] (the impulse response's L1 norm; the tail
     beyond 40/w is below 1e-12 of it)."""
     t = np.linspace(0.0, t_end, n)
-    E = np.stack([C @ expm(A * ti) @ B for ti in t])
+    # expm(A t_k) B by one step expm(A dt) per grid point (the grid is uniform): SciPy's expm
+    # once instead of n times; the accumulated round-off is ~n ulp, far below the tolerances
+    step = expm(A * (t[1] - t[0]))
+    X = np.empty((n, len(B)))
+    X[0] = B
+    for k in range(1, n):
+        X[k] = step @ X[k - 1]
+    E = X @ C
     integ = np.trapezoid if hasattr(np, "trapezoid") else np.trapz
     return integ(np.abs(E), t)
 
@@ -161,18 +170,11 @@ def test_flat_reduced_model_satisfies_17():
     np.testing.assert_allclose(THETA @ phi3(u, x1, x2, x3, PLANT), f3, rtol=1e-10)
 
 
-def test_observers_track_a_known_disturbance_within_the_derived_bound():
-    """xhat_e1 and xhat_e2 converge to Delta_1(t) and Delta_2(t) within a derived bound.
-
-    Started at the true extended state X, the sampled observer's error e = xhat - X obeys,
-    over each sample, ``de/dt = A e + L (y_k + r_k s - y(t)) + b (f_k - f(t)) - e_n H(t)`` with
-    H the rate of the disturbance. The measurement's extrapolation error is at most
-    ``max|d2y/dt2| Ts^2`` and the held model term's at most ``max|df/dt| Ts``, so by the L1 norms
-    of the impulse responses from each input to the extended-state error
-    ``|e_n| <= ||h_H||_1 max|H| + ||h_y||_1 max|d2y/dt2| Ts^2 + ||h_f||_1 max|df/dt| Ts``.
-    The first term is the continuous observer's own lag (about 3 max|H| / w for (24), 2 max|H| / w
-    for (25)); the sampling terms are small at w Ts = 0.1. Checked at w = 200 rad/s, Ts = 0.5 ms.
-    """
+@functools.lru_cache(maxsize=None)
+def _observer_experiment(offset1: float = 0.0, offset2: float = 0.0):
+    """Both sampled observers over 6 s of the known-disturbance signals, started at the true
+    extended state plus ``offset`` in the disturbance estimate: (t, errors of the extended
+    states, estimates, bounds, the continuous lags, the discretisations)."""
     T = 6.0
     n = int(T / TS)
     t = np.arange(n + 1) * TS
@@ -190,11 +192,11 @@ def test_observers_track_a_known_disturbance_within_the_derived_bound():
         # y[-1] extrapolated back with the known initial rates, so the first step is consistent
         return jax.lax.scan(body, (xi1, xi2, x1[0] - x2[0] * TS, x3[0] - x3dot[0] * TS), (x1, f2, x3, f3))[1]
 
-    xi1 = jnp.array([x1[0], x2[0], float(delta1(0.0))])
-    xi2 = jnp.array([x3[0], float(delta2(0.0))])
-    est1, est2 = run(jnp.asarray(x1), jnp.asarray(f2), jnp.asarray(x3), jnp.asarray(f3), xi1, xi2)
-    err1 = np.asarray(est1)[:, 2] - np.asarray(jax.vmap(delta1)(jnp.asarray(t)))
-    err2 = np.asarray(est2)[:, 1] - np.asarray(jax.vmap(delta2)(jnp.asarray(t)))
+    xi1 = jnp.array([x1[0], x2[0], float(delta1(0.0)) + offset1])
+    xi2 = jnp.array([x3[0], float(delta2(0.0)) + offset2])
+    est1, est2 = (np.asarray(e) for e in run(jnp.asarray(x1), jnp.asarray(f2), jnp.asarray(x3), jnp.asarray(f3), xi1, xi2))
+    err1 = est1[:, 2] - np.asarray(jax.vmap(delta1)(jnp.asarray(t)))
+    err2 = est2[:, 1] - np.asarray(jax.vmap(delta2)(jnp.asarray(t)))
 
     x1ddot = np.gradient(x2, TS)
     x3ddot = np.gradient(x3dot, TS)
@@ -205,6 +207,22 @@ def test_observers_track_a_known_disturbance_within_the_derived_bound():
     lag2 = _l1_norm(A2, -c2, c2) * D2_AMP * D2_W
     bound1 = lag1 + _l1_norm(A1, B1[:, 0], c1) * np.abs(x1ddot).max() * TS**2 + _l1_norm(A1, B1[:, 1], c1) * np.abs(df2).max() * TS
     bound2 = lag2 + _l1_norm(A2, B2[:, 0], c2) * np.abs(x3ddot).max() * TS**2 + _l1_norm(A2, B2[:, 1], c2) * np.abs(df3).max() * TS
+    return t, err1, err2, est1, est2, bound1, bound2, lag1, lag2, d1, d2
+
+
+def test_observers_track_a_known_disturbance_within_the_derived_bound():
+    """xhat_e1 and xhat_e2 converge to Delta_1(t) and Delta_2(t) within a derived bound.
+
+    Started at the true extended state X, the sampled observer's error e = xhat - X obeys,
+    over each sample, ``de/dt = A e + L (y_k + r_k s - y(t)) + b (f_k - f(t)) - e_n H(t)`` with
+    H the rate of the disturbance. The measurement's extrapolation error is at most
+    ``max|d2y/dt2| Ts^2`` and the held model term's at most ``max|df/dt| Ts``, so by the L1 norms
+    of the impulse responses from each input to the extended-state error
+    ``|e_n| <= ||h_H||_1 max|H| + ||h_y||_1 max|d2y/dt2| Ts^2 + ||h_f||_1 max|df/dt| Ts``.
+    The first term is the continuous observer's own lag (about 3 max|H| / w for (24), 2 max|H| / w
+    for (25)); the sampling terms are small at w Ts = 0.1. Checked at w = 200 rad/s, Ts = 0.5 ms.
+    """
+    t, err1, err2, est1, est2, bound1, bound2, lag1, lag2, d1, d2 = _observer_experiment()
     assert np.abs(err1).max() <= bound1
     assert np.abs(err2).max() <= bound2
     # The bound is informative: a few per cent of the disturbance amplitude, and the sampling
@@ -213,3 +231,31 @@ def test_observers_track_a_known_disturbance_within_the_derived_bound():
     assert bound1 < 1.3 * lag1 and bound2 < 1.3 * lag2
     # and the error is of the order of the bound (the bound is not loose by orders of magnitude)
     assert np.abs(err1).max() > 0.5 * bound1 and np.abs(err2).max() > 0.5 * bound2
+
+
+def test_observers_started_off_the_disturbance_converge_into_the_bound():
+    """Started with the disturbance estimates off by the disturbances' amplitudes, the observers
+    converge.
+
+    The sampled observer is linear, so the estimate from this start is the estimate from the
+    true start plus the free response ``Phi^k e0`` of the initial error e0 = (0, ..., offset):
+    checked to round-off against NumPy's matrix powers of Phi. The free response decays (below
+    1e-6 |e0| after 0.1 s = 20 / w), after which the error stays within the derived bound of
+    the test above; at the start it is far outside it.
+    """
+    t, err1, err2, est1, est2, bound1, bound2, *_, d1, d2 = _observer_experiment(D1_AMP, D2_AMP)
+    _, _, _, true1, true2, *_ = _observer_experiment()
+    e01, e02 = np.array([0.0, 0.0, D1_AMP]), np.array([0.0, D2_AMP])
+    assert D1_AMP > 10 * bound1 and D2_AMP > 10 * bound2  # a real initial error
+    Phi1, Phi2 = np.asarray(d1.Phi), np.asarray(d2.Phi)
+    free1, free2 = np.empty((len(t), 3)), np.empty((len(t), 2))
+    free1[0], free2[0] = e01, e02
+    for k in range(1, len(t)):
+        free1[k], free2[k] = Phi1 @ free1[k - 1], Phi2 @ free2[k - 1]
+    for est, true, free in ((est1, true1, free1), (est2, true2, free2)):
+        scale = np.abs(free).max(axis=0)  # each component's size, for a per-component round-off tolerance
+        assert np.all(np.abs((est - true) - free) <= 1e-9 * scale), np.abs((est - true) - free).max(axis=0) / scale
+    settled = t >= 0.1
+    assert np.abs(free1[settled, 2]).max() < 1e-6 * D1_AMP and np.abs(free2[settled, 1]).max() < 1e-6 * D2_AMP
+    assert np.abs(err1[settled]).max() <= bound1 and np.abs(err2[settled]).max() <= bound2
+    assert abs(err1[0]) > 10 * bound1 and abs(err2[0]) > 10 * bound2

@@ -379,3 +379,105 @@ def test_an_initial_state_out_of_range_is_flagged_at_t0():
     assert tr.flags()["pressure_above_Ps"] == 0.0
     assert tr.fault == "pressure_out_of_range" and float(tr.fault_time) == 0.0
     assert not tr.valid_rows().any()
+
+
+def test_volume_flag_when_the_piston_reaches_its_end():
+    """Retracting at -3 V from q = 0.01 rad drives the arm below the angle at which V1 = V01 +
+    A1 (L(q) - L2) reaches zero (-0.81 deg for the paper's arm). volume_nonpositive is raised
+    (fatal) at t of the first logged row whose V1, computed here in NumPy from eqs. (2) and (4),
+    is <= 0. Tolerance 1e-12 relative."""
+    import jax.numpy as jnp
+
+    import hydrolift as hl
+
+    ps = hl.load_plant_set("paper")
+    p, n = ps.plant, 2000
+    x0 = np.asarray(hl.equilibrium_state(0.01, p)).copy()
+    tr = hl.simulate(hl.OpenLoop(jnp.full(n, -3.0)), p, np.tile([0.01, 0.0, 0.0, 0.0], (n, 1)),
+                     valve=ps.valve, disturbance=ps.disturbance, Ts=TS, x0=x0).to_numpy()
+    q = tr.x[:, 0]
+    L = np.sqrt(p.L1**2 + p.L3**2 - 2 * p.L1 * p.L3 * np.cos(q + p.q0))
+    V1 = p.V01 + p.A1 * (L - p.L2)
+    j = first_row(V1 <= 0.0)
+    assert j is not None and j > 100
+    assert tr.flags()["volume_nonpositive"] == pytest.approx(tr.t[j], rel=1e-12)
+    assert tr.faulted and float(tr.fault_time) <= tr.t[j]
+
+
+def test_simulating_in_float32_is_refused():
+    """With HYDROLIFT_NO_X64=1 (JAX left in float32) simulate raises ConfigError naming
+    jax_enable_x64, instead of running a float32 simulation (the arm would drift at rest)."""
+    import os
+    import subprocess
+
+    code = (
+        "import numpy as np, jax.numpy as jnp, hydrolift as hl\n"
+        "ps = hl.load_plant_set('paper')\n"
+        "try:\n"
+        "    hl.simulate(hl.OpenLoop(jnp.zeros(4)), ps.plant, np.tile([0.2, 0, 0, 0], (4, 1)), valve=ps.valve,\n"
+        "                disturbance=ps.disturbance)\n"
+        "except hl.ConfigError as e:\n"
+        "    print('REFUSED', e)\n"
+    )
+    env = dict(os.environ, HYDROLIFT_NO_X64="1", JAX_ENABLE_X64="0")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.startswith("REFUSED") and "jax_enable_x64" in out.stdout
+
+
+def test_a_user_controller_of_the_interface_closes_the_loop():
+    """Any pytree with init/step is a controller: a proportional-derivative law
+    u = -kp (q - q_d) - kd qdot written here runs in the loop, gets the plant state at t = k Ts
+    as its measurement and the reference row k, and its u is applied (row k of the log). Checked
+    exactly against the law evaluated on the logged rows; its log entries come back per row."""
+    from dataclasses import dataclass
+
+    import jax.numpy as jnp
+
+    import hydrolift as hl
+    from hydrolift.params import pytree_dataclass
+
+    @pytree_dataclass
+    @dataclass(frozen=True)
+    class PD:
+        kp: float
+        kd: float
+
+        def init(self, t0, measurement, reference):
+            return jnp.zeros(())
+
+        def step(self, state, t, measurement, reference):
+            u = -self.kp * (measurement[0] - reference[0]) - self.kd * measurement[1]
+            return u, state + t, {"e": measurement[0] - reference[0]}
+
+    ps = hl.load_plant_set("paper")
+    n = 400
+    ref = np.zeros((n, 4))
+    ref[:, 0] = 0.2 + 0.01 * np.minimum(np.arange(n) * TS / 0.1, 1.0)
+    ctrl = PD(kp=800.0, kd=50.0)
+    tr = hl.simulate(ctrl, ps.plant, ref, valve=ps.valve, disturbance=ps.disturbance, Ts=TS).to_numpy()
+    np.testing.assert_array_equal(tr.u, -800.0 * (tr.x[:, 0] - ref[:, 0]) - 50.0 * tr.x[:, 1])
+    np.testing.assert_array_equal(tr.log["e"], tr.x[:, 0] - ref[:, 0])
+    assert float(tr.final_controller_state) == pytest.approx(TS * n * (n - 1) / 2, rel=1e-12)
+    assert np.abs(tr.u).max() > 1.0 and tr.x[-1, 0] > 0.2 + 1e-4  # the valve opened, the arm moved
+
+
+@pytest.mark.parametrize("bad", ["functions", "no_step"])
+def test_a_controller_that_is_not_a_pytree_of_arrays_is_refused(bad):
+    """A NamedTuple of plain functions, or an object without step, raises ConfigError naming the
+    controller (instead of JAX's "cannot interpret argument as an abstract array")."""
+    from typing import NamedTuple
+
+    import jax.numpy as jnp
+
+    import hydrolift as hl
+
+    class Funcs(NamedTuple):
+        init: object
+        step: object
+
+    ps = hl.load_plant_set("paper")
+    ctrl = Funcs(lambda t0, m, r: jnp.zeros(()), lambda s, t, m, r: (0.0, s, {})) if bad == "functions" else object()
+    with pytest.raises(hl.ConfigError) as err:
+        hl.simulate(ctrl, ps.plant, np.tile([0.2, 0, 0, 0], (4, 1)), valve=ps.valve, disturbance=ps.disturbance, Ts=TS)
+    assert err.value.field == "controller" and "init" in str(err.value)

@@ -24,6 +24,8 @@ from .reduced import theta_true  # noqa: E402
 from .simulate import Limits, Trajectory, simulate, simulate_batch  # noqa: E402
 from .reference import SmoothMove, Sinusoid, SplineReference, case1_reference, case2_reference  # noqa: E402
 from .metrics import tracking_metrics  # noqa: E402
+from .batch import BatchResult, perturbed_plants, run_batch  # noqa: E402
+from .params import stack  # noqa: E402
 
 __version__ = "0.1.0"
 
@@ -58,4 +60,8 @@ __all__ = [
     "case1_reference",
     "case2_reference",
     "tracking_metrics",
+    "run_batch",
+    "BatchResult",
+    "perturbed_plants",
+    "stack",
 ]

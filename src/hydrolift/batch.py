@@ -32,7 +32,7 @@ import numpy as np
 
 from .errors import ConfigError
 from .params import PlantParams, stack
-from .simulate import COMPILER_OPTIONS, FLAGS, METRICS, Limits, Trajectory, _check_reference, _run_core
+from .simulate import COMPILER_OPTIONS, FLAGS, METRICS, Limits, Trajectory, _check_controller, _check_reference, _require_x64, _run_core
 
 __all__ = [
     "BatchResult",
@@ -274,6 +274,8 @@ def run_batch(
         raise ConfigError("Ts", Ts, "a positive sample time in s")
     if not 0.0 < final_fraction <= 1.0:
         raise ConfigError("final_fraction", final_fraction, "a share in (0, 1]")
+    _require_x64()
+    _check_controller(controllers)
     limits = limits or Limits()
     ref = references if isinstance(references, jax.Array) else np.asarray(references, dtype=float)
     if ref.ndim == 3:

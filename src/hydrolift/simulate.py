@@ -14,6 +14,7 @@ estimates it used to compute u), and the true lumped disturbances of the reduced
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import os
 from dataclasses import dataclass
@@ -622,6 +623,23 @@ def _run(*args, **kwargs):
 _run._cache_size = lambda: _run_tuned._cache_size() + _run_nested._cache_size()  # compilations so far
 
 
+@functools.lru_cache(maxsize=None)
+def _batch_run_function(in_axes: tuple, substeps: int, log_every: int, top_level: bool):
+    """The jitted ``vmap`` of the run over ``in_axes``, one per configuration (cached).
+
+    One top-level jit, with :data:`COMPILER_OPTIONS`: a ``vmap`` of the jitted single run, called
+    eagerly, would compile the batched loop without them (and dispatch the code around it op by
+    op), about 3x the compile time of the single run.
+    """
+    ax_c, ax_p, ax_r, ax_v, ax_d, ax_l, ax_x = in_axes
+
+    def one(c, p, r, v, d, lim, xi, Ts):
+        return _run_impl(c, p, v, d, lim, r, xi, Ts, substeps=substeps, log_every=log_every)
+
+    vm = jax.vmap(one, in_axes=(ax_c, ax_p, ax_r, ax_v, ax_d, ax_l, ax_x, None))
+    return jax.jit(vm, compiler_options=COMPILER_OPTIONS) if top_level else jax.jit(vm)
+
+
 _equilibrium = jax.jit(equilibrium_state)  # one small compilation instead of a dozen eager ops
 _equilibrium_batch = jax.jit(jax.vmap(equilibrium_state))
 
@@ -631,6 +649,42 @@ def _check_reference(reference) -> np.ndarray:
     if ref.ndim != 2 or ref.shape[1] != 4 or ref.shape[0] < 1:
         raise ConfigError("reference", f"array of shape {tuple(ref.shape)}", "an (N, 4) array of x1d and its first three derivatives at t = k Ts")
     return ref
+
+
+def _require_x64() -> None:
+    """Refuse to simulate in float32: the pressures (1e7 Pa) next to the leakage flows (1e-5
+    m^3/s) and the 1e-4 deg tracking errors need float64 (hydrolift turns it on at import unless
+    HYDROLIFT_NO_X64 is set)."""
+    if not jax.config.jax_enable_x64:
+        raise ConfigError("jax_enable_x64", False, "True: hydrolift simulates in float64 only (unset "
+                                                   "HYDROLIFT_NO_X64, or call jax.config.update('jax_enable_x64', True) "
+                                                   "before creating any array)")
+
+
+def _check_controller(controller) -> None:
+    """A controller is a pytree whose leaves are numbers or arrays, with ``init`` and ``step``
+    methods (DEVELOPERS.md): it is an argument of the jitted loop, so functions or other Python
+    objects cannot be its leaves."""
+    if not (callable(getattr(controller, "init", None)) and callable(getattr(controller, "step", None))):
+        raise ConfigError("controller", type(controller).__name__,
+                          "an object with init(t0, measurement, reference) and step(state, t, measurement, reference) "
+                          "(DEVELOPERS.md)")
+    bad = [type(leaf).__name__ for leaf in jax.tree_util.tree_leaves(controller)
+           if not isinstance(leaf, (jax.Array, np.ndarray, np.generic, int, float, bool, complex))]
+    if bad:
+        raise ConfigError("controller", f"{type(controller).__name__} with a leaf of type {bad[0]}",
+                          "a pytree of numbers and arrays, e.g. a frozen dataclass registered with "
+                          "hydrolift.params.pytree_dataclass, whose init and step are methods (DEVELOPERS.md)")
+
+
+def _check_static_settings(substeps, log_every, Ts) -> None:
+    _require_x64()
+    if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+        raise ConfigError("substeps", substeps, "a whole number >= 1")
+    if isinstance(log_every, bool) or not isinstance(log_every, int) or log_every < 1:
+        raise ConfigError("log_every", log_every, "a whole number >= 1")
+    if not (isinstance(Ts, (int, float)) and np.isfinite(Ts) and Ts > 0):
+        raise ConfigError("Ts", Ts, "a positive sample time in s")
 
 
 def simulate(
@@ -674,12 +728,8 @@ def simulate(
     Trajectory
     """
     ref = _check_reference(reference)
-    if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
-        raise ConfigError("substeps", substeps, "a whole number >= 1")
-    if isinstance(log_every, bool) or not isinstance(log_every, int) or log_every < 1:
-        raise ConfigError("log_every", log_every, "a whole number >= 1")
-    if not (isinstance(Ts, (int, float)) and np.isfinite(Ts) and Ts > 0):
-        raise ConfigError("Ts", Ts, "a positive sample time in s")
+    _check_static_settings(substeps, log_every, Ts)
+    _check_controller(controller)
     limits = limits or Limits()
     # x0 = None: the equilibrium is computed inside the compiled loop (no separate compilation)
     tr = _run(controller, plant, valve, disturbance, limits, jnp.asarray(ref), None if x0 is None else jnp.asarray(x0, dtype=float),
@@ -707,6 +757,11 @@ def simulate_batch(
     ``(controllers, plants, references, valves, disturbances, limits, x0)`` (0: batched,
     None: shared). The result is a :class:`Trajectory` whose arrays have a leading batch axis.
     """
+    _check_static_settings(substeps, log_every, Ts)
+    _check_controller(controllers)
+    if len(tuple(in_axes)) != 7 or any(a not in (0, None) or isinstance(a, bool) for a in in_axes):
+        raise ConfigError("in_axes", in_axes, "7 entries of 0 (batched) or None (shared), in the order "
+                                              "(controllers, plants, references, valves, disturbances, limits, x0)")
     ref = jnp.asarray(references)
     limits = limits or Limits()
     if x0 is None:
@@ -718,10 +773,8 @@ def simulate_batch(
             x0 = _equilibrium(ref0, plants)
             if in_axes[6] == 0 and x0.ndim == 1:
                 x0 = x0[None]
-    ax_c, ax_p, ax_r, ax_v, ax_d, ax_l, ax_x = in_axes
-
-    def one(c, p, r, v, d, lim, xi):
-        return _run(c, p, v, d, lim, r, xi, jnp.asarray(Ts, dtype=float), substeps=substeps, log_every=log_every)
-
-    tr = jax.vmap(one, in_axes=(ax_c, ax_p, ax_r, ax_v, ax_d, ax_l, ax_x))(controllers, plants, ref, valves, disturbances, limits, jnp.asarray(x0))
+    args = (controllers, plants, ref, valves, disturbances, limits, jnp.asarray(x0), jnp.asarray(Ts, dtype=float))
+    top_level = not any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(args))
+    fn = _batch_run_function(tuple(None if a is None else int(a) for a in in_axes), substeps, log_every, top_level)
+    tr = fn(*args)
     return dataclasses.replace(tr, Ts=float(Ts))

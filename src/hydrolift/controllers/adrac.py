@@ -156,7 +156,10 @@ class ADRAC:
         """Virtual control alpha2 = alpha2a + alpha2s, eqs. (34) and (36).
 
         ``ref = (x1d, dx1d, ddx1d)``; ``alpha1 = dx1d - k1 z1``; ``dalpha1 = ddx1d - k1 (x2 - dx1d)``
-        (z1dot with the measured velocity); ``z2 = x2 - alpha1``.
+        (z1dot with the measured velocity); ``z2 = x2 - alpha1``. :meth:`step` differentiates
+        this very function (``jax.linearize``) for the derivatives of eq. (39), so it is written
+        in the arithmetic of the simulation loop: sine, cosine and arctangent as polynomials
+        (:func:`hydrolift.plant._sincos`, ``_atan``: 1 ulp of libm), g1 by the addition formula.
         """
         g, p = self.gains, self.model
         x1d, dx1d, ddx1d = ref[0], ref[1], ref[2]
@@ -164,8 +167,15 @@ class ADRAC:
         alpha1 = dx1d - g.k1 * z1
         dalpha1 = ddx1d - g.k1 * (x2 - dx1d)
         z2 = x2 - alpha1
-        lever = stroke_gradient(x1, p)
-        return (-theta_hat @ phi2(x1, x2, p) + dalpha1 - xe1_hat - g.k2 * z2) / lever
+        sq, cq = _sincos(x1 + p.q0)
+        L = jnp.sqrt(p.L1**2 + p.L3**2 - 2.0 * p.L1 * p.L3 * cq)  # eq. (2)
+        lever = p.L1 * p.L3 * sq / L  # eq. (3)
+        s0, c0 = _sincos(p.beta0 - p.q0)
+        g1 = p.g * p.L4 * (cq * c0 - sq * s0)  # eq. (10): g L4 cos(x1 + beta0)
+        sf = 2.0 / jnp.pi * _atan(p.Sf_slope * x2)
+        # theta_hat^T phi2 with phi2 = [-g1, -x2, -S_f, 0, 0, 0]
+        theta_phi2 = theta_hat[0] * -g1 + theta_hat[1] * -x2 + theta_hat[2] * -sf
+        return (-theta_phi2 + dalpha1 - xe1_hat - g.k2 * z2) / lever
 
     def tau(self, u, z2, z3, dalpha2_dx2, x1, x2, x3, eso1, eso2):
         """Adaptation function tau of eq. (42), with the measurable observer errors only.
@@ -206,14 +216,15 @@ class ADRAC:
 
         Returns ``(u, new_state, log)``; ``log`` holds the estimates used to compute ``u``.
 
-        This is :meth:`alpha2` and :meth:`tau` written out on scalars, with the geometry of the
-        model (one sine/cosine pair, the lever of eq. 3 and the chamber volumes) computed once
-        and shared by alpha2, its derivatives (39), g2-g4 of eq. (11) and the regressors: it runs
-        at every sample of every simulation. The derivatives that :meth:`alpha2` gets from
-        ``jax.jvp`` (the partial derivative along x2 in tau, and alpha2dot_c of eq. 39 along
-        ``(t, x1, x2, theta_hat, xe1hat) -> (1, x2, x2dot_est, theta_rate, xe1_rate)``) are the
-        chain rule written out; tests/test_adrac.py checks :meth:`alpha2` against central
-        differences and this step against the composition of :meth:`alpha2` and :meth:`tau`.
+        alpha2 and both of its derivatives come from one ``jax.linearize`` of :meth:`alpha2`:
+        the partial derivative along x2 (in tau, eq. 42) and alpha2dot_c of eq. (39), the
+        derivative along ``(x1d, dx1d, ddx1d, x1, x2, theta_hat, xe1hat) -> (dx1d, ddx1d,
+        dddx1d, x2, x2dot_est, theta_rate, xe1_rate)``. tau (42) is :meth:`tau` written out on
+        scalars, with the model geometry (one sine/cosine pair, the lever of eq. 3, the chamber
+        volumes) computed once for g2-g4 of eq. (11) and the regressors; the adaptation is
+        :func:`projection` and :func:`projected_update` componentwise. tests/test_adrac.py checks
+        :meth:`alpha2`'s derivatives against central differences and this step against
+        :meth:`tau`, :func:`projected_update` and the observers.
         """
         g, p = self.gains, self.model
         x1, x2, P1, P2 = measurement[0], measurement[1], measurement[2], measurement[3]
@@ -224,33 +235,27 @@ class ADRAC:
         x1d, dx1d, ddx1d, dddx1d = reference[0], reference[1], reference[2], reference[3]
 
         # ---- the model geometry at x1 and the friction shape at x2, once ----------------------
-        sq, cq = _sincos(x1 + p.q0, p.A1 / p.A1)  # sin, cos in arithmetic (see hydrolift.plant._sincos)
+        # the same expressions as in alpha2, so that XLA computes them once for both
+        sq, cq = _sincos(x1 + p.q0)  # sin, cos in arithmetic (see hydrolift.plant._sincos)
         L = jnp.sqrt(p.L1**2 + p.L3**2 - 2.0 * p.L1 * p.L3 * cq)  # eq. (2)
         lever = p.L1 * p.L3 * sq / L  # eq. (3), dx_p/dx1
-        dlever = (p.L1 * p.L3 * cq - lever * lever) / L  # d lever / dx1 (dL/dx1 = lever)
         xp = L - p.L2
         V1, V2 = p.V01 + p.A1 * xp, p.V02 - p.A2 * xp
         # cos and sin of x1 + beta0 by the addition formula (beta0 - q0 is a constant of the run)
         s0, c0 = _sincos(p.beta0 - p.q0)
-        cb = cq * c0 - sq * s0
-        sb = sq * c0 + cq * s0
-        g1 = p.g * p.L4 * cb  # eq. (10)
-        dg1 = -(p.g * p.L4 * sb)
-        sx = p.Sf_slope * x2
-        sf = 2.0 / jnp.pi * _atan(sx)  # S_f(x2)
-        dsf = 2.0 / jnp.pi * (p.Sf_slope / (1.0 + sx * sx))
+        g1 = p.g * p.L4 * (cq * c0 - sq * s0)  # eq. (10)
+        sf = 2.0 / jnp.pi * _atan(p.Sf_slope * x2)  # S_f(x2)
         # theta_hat^T phi2 with phi2 = [-g1, -x2, -S_f, 0, 0, 0]
         theta_phi2 = th[0] * -g1 + th[1] * -x2 + th[2] * -sf
 
-        # ---- alpha2 (34), (36) and its partial derivative along x2 ----------------------------
+        # ---- alpha2 (34), (36), linearised: its partial derivative along x2 --------------------
         z1 = x1 - x1d
         alpha1 = dx1d - g.k1 * z1
-        dalpha1 = ddx1d - g.k1 * (x2 - dx1d)
         z2 = x2 - alpha1
-        num2 = -theta_phi2 + dalpha1 - xe1_hat - g.k2 * z2
-        alpha2 = num2 / lever
-        # d num2 / d x2 = theta_2 + theta_3 S_f' - k1 - k2 (lever does not depend on x2)
-        dalpha2_dx2 = (th[1] + th[2] * dsf - g.k1 - g.k2) / lever
+        ref3 = jnp.stack([x1d, dx1d, ddx1d])
+        alpha2, alpha2_lin = jax.linearize(self.alpha2, ref3, x1, x2, theta_hat, xe1_hat)
+        zero = jnp.zeros_like(x1)
+        dalpha2_dx2 = alpha2_lin(jnp.zeros(3), zero, zero + 1.0, jnp.zeros(6), zero)
         z3 = x3 - alpha2
 
         # ---- tau_1..3 of (42): phi3_1..3 = 0, so they do not depend on u (D9) ----------------
@@ -262,25 +267,16 @@ class ADRAC:
         f2 = (-g1, -x2, -sf)
         tau_lo = [g.a2 * f * z2 + g.a3 * -(dalpha2_dx2 * f) * z3 + eta_term * f for f in f2]
         theta_min, theta_max, Gamma = g.theta_min, g.theta_max, g.Gamma
-        rate_lo = [_proj1(th[i], Gamma[i] * tau_lo[i], theta_min[i], theta_max[i]) for i in range(3)]
+        rate_lo = [projection(th[i], Gamma[i] * tau_lo[i], theta_min[i], theta_max[i]) for i in range(3)]  # (20)
 
-        # ---- computable part of alpha2dot, eq. (39) -------------------------------------------
-        # direction (x1d, dx1d, ddx1d, x1, x2, theta_hat_1..3, xe1hat) ->
-        # (dx1d, ddx1d, dddx1d, x2, x2dot_est, theta_rate_1..3, xe1_rate)
+        # ---- computable part of alpha2dot, eq. (39): alpha2 differentiated along -------------
+        # (x1d, dx1d, ddx1d, x1, x2, theta_hat, xe1hat) -> (dx1d, ddx1d, dddx1d, x2, x2dot_est,
+        # Proj(Gamma tau)_1..3 (alpha2 does not depend on theta_hat_4..6), xe1hat rate)
         model2 = lever * x3 + theta_phi2  # f2 of ESO (24): dx_p/dx1 x3 + theta_hat^T phi2
         x2dot_est = model2 + xe1_hat
         xe1_rate = g.omega_o1**3 * (x1 - eso1[0])  # eq. (24), third line
-        dz1 = x2 - dx1d
-        dalpha1_t = ddx1d - g.k1 * dz1
-        ddalpha1_t = dddx1d - g.k1 * (x2dot_est - ddx1d)
-        dz2 = x2dot_est - dalpha1_t
-        dnum2 = (
-            (rate_lo[0] * g1 + th[0] * (dg1 * x2))
-            + (rate_lo[1] * x2 + th[1] * x2dot_est)
-            + (rate_lo[2] * sf + th[2] * (dsf * x2dot_est))
-            + ddalpha1_t - xe1_rate - g.k2 * dz2
-        )
-        alpha2dot_c = dnum2 / lever - num2 * (dlever * x2) / (lever * lever)
+        theta_rate = jnp.stack(rate_lo + [zero, zero, zero])
+        alpha2dot_c = alpha2_lin(jnp.stack([dx1d, ddx1d, dddx1d]), x2, x2dot_est, theta_rate, xe1_rate)
 
         # ---- control law (40); the sign of the numerator gives s(x_v) (D8) -------------------
         g3v = _g3_from_volumes(lever, V1, V2, x2, p)
@@ -300,10 +296,7 @@ class ADRAC:
         f3 = (_g2_from_volumes(u >= 0.0, x3, V1, V2, p) * u, -g3v, -g4v)  # phi3_4..6
         tau_hi = [g.a3 * f * z3 + chi_term * f for f in f3]
         tau = tau_lo + tau_hi
-        theta_next = [
-            jnp.clip(th[i] + self.Ts * _proj1(th[i], Gamma[i] * tau[i], theta_min[i], theta_max[i]), theta_min[i], theta_max[i])
-            for i in range(6)
-        ]
+        theta_next = [projected_update(th[i], Gamma[i], tau[i], theta_min[i], theta_max[i], self.Ts) for i in range(6)]  # (21)
         model3 = th[3] * f3[0] + th[4] * f3[1] + th[5] * f3[2]  # f3 of ESO (25): theta_hat^T phi3
         new_state = ADRACState(
             theta_hat=jnp.stack(theta_next),
@@ -332,12 +325,6 @@ class ADRAC:
             "guarded": guarded,
         }
         return u, new_state, log
-
-
-def _proj1(theta_hat_i, v, lo, hi):
-    """:func:`projection` of eq. (20) for one component."""
-    block = ((theta_hat_i >= hi) & (v > 0)) | ((theta_hat_i <= lo) & (v < 0))
-    return jnp.where(block, 0.0, v)
 
 
 def adrac(gains: ADRACGains, model: PlantParams, Ts: float) -> ADRAC:
