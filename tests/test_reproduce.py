@@ -287,3 +287,33 @@ def test_reproduce_refuses_to_overwrite_without_force(repro):
     lines = [ln for ln in stderr.getvalue().splitlines() if ln.strip()]
     assert code == 2 and len(lines) == 1 and "--force" in lines[0] and "report.md" in lines[0]
     assert (out / "report.md").read_bytes() == before
+
+
+def test_an_interrupted_forced_reproduction_leaves_the_earlier_results_as_they_were(repro, tmp_path, monkeypatch):
+    """`reproduce --force` interrupted while writing (Ctrl-C at the 4th run's files: case1 is
+    written, case2 not): every earlier file is byte for byte as before, no new file appears, no
+    staging folder is left, and the CLI exits 130 with one line."""
+    import shutil
+
+    import hydrolift.reproduce as reproduce_module
+
+    out = tmp_path / "r"
+    shutil.copytree(repro[0], out)
+    before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    real_write_run, calls = reproduce_module.write_run, []
+
+    def interrupted_write_run(result, folder):
+        calls.append(folder)
+        if len(calls) == 4:
+            raise KeyboardInterrupt
+        return real_write_run(result, folder)
+
+    monkeypatch.setattr(reproduce_module, "write_run", interrupted_write_run)
+    stderr = io.StringIO()
+    with contextlib.redirect_stderr(stderr), contextlib.redirect_stdout(io.StringIO()):
+        code = run(["reproduce", "--out", str(out), "--duration-scale", "0.05", "--force"])
+    assert len(calls) == 4 and code == 130
+    assert len([ln for ln in stderr.getvalue().splitlines() if "interrupt" in ln.lower()]) == 1
+    after = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    assert after == before
+    assert not [p for p in out.rglob(".*")]

@@ -40,7 +40,14 @@ class PlantSet:
 
 
 def shipped_sets() -> list[str]:
-    """Names of the parameter and gain sets that ship with hydrolift."""
+    """Names of the parameter and gain sets that ship with hydrolift.
+
+    Returns
+    -------
+    list of str
+        Sorted names (the TOML files of ``hydrolift/data``), e.g. ``["adrac_paper", "paper",
+        "paper_table1_literal"]``.
+    """
     return sorted(p.name[:-5] for p in resources.files("hydrolift.data").iterdir() if p.name.endswith(".toml"))
 
 
@@ -87,7 +94,26 @@ def _check_top(data: dict, allowed: tuple[str, ...], source: str) -> None:
 
 
 def load_plant_set(name_or_path: str | Path = "paper") -> PlantSet:
-    """Load a plant set: a shipped name (``"paper"``, ``"paper_table1_literal"``) or a TOML path."""
+    """Load a plant set: a shipped name (``"paper"``, ``"paper_table1_literal"``) or a TOML path.
+
+    Parameters
+    ----------
+    name_or_path : str or pathlib.Path
+        A name of :func:`shipped_sets` or the path of a TOML file with ``[plant]``, ``[valve]``
+        and (optional) ``[disturbance]`` tables; values in SI units or as strings with a unit
+        (``"210 bar"``), see docs/configuration.md.
+
+    Returns
+    -------
+    PlantSet
+        The validated plant, valve and disturbance parameters, and the set's name.
+
+    Raises
+    ------
+    ConfigError
+        For a missing file, a TOML syntax error, an unknown, missing or mistyped key, a wrong
+        unit or a non-physical value; the message names the file, the field and the value.
+    """
     text, source = _resolve(name_or_path)
     data = read_toml(text, source)
     _check_top(data, ("name", "plant", "valve", "disturbance"), source)
@@ -110,7 +136,23 @@ def load_plant_set(name_or_path: str | Path = "paper") -> PlantSet:
 
 
 def load_gains(name_or_path: str | Path = "adrac_paper") -> ADRACGains:
-    """Load an ADRAC gain set: a shipped name (``"adrac_paper"``) or a TOML path."""
+    """Load an ADRAC gain set: a shipped name (``"adrac_paper"``) or a TOML path.
+
+    Parameters
+    ----------
+    name_or_path : str or pathlib.Path
+        A name of :func:`shipped_sets` or the path of a TOML file with a ``[gains]`` table
+        (k1-k3, a2, a3, c2, c3, Gamma, theta bounds, theta_hat0, observer bandwidths, guards).
+
+    Returns
+    -------
+    ADRACGains
+
+    Raises
+    ------
+    ConfigError
+        As :func:`load_plant_set`, and for theta_hat0 outside [theta_min, theta_max].
+    """
     text, source = _resolve(name_or_path)
     data = read_toml(text, source)
     _check_top(data, ("name", "gains"), source)

@@ -311,6 +311,21 @@ def vector_field(t, x, args: PlantArgs):
     Mechanics (1): ``J qddot = dx_p/dq (P1 A1 - P2 A2) - m g L4 cos(q + beta0) - B qdot
     - Af S_f(qdot) + d1``. Pressures (4): ``P1dot = beta_e/V1 (-A1 dx_p/dq qdot - Ct (P1 - P2)
     + Q1 + d21)``, ``P2dot = beta_e/V2 (A2 dx_p/dq qdot + Ct (P1 - P2) - Q2 - d22)``.
+
+    Parameters
+    ----------
+    t : float
+        Time, s (for the disturbances).
+    x : (4,) array
+        ``(q, qdot, P1, P2)`` in rad, rad/s, Pa, Pa.
+    args : PlantArgs
+        The spool opening x_v held over the sample (after the dead-zone), the plant and the
+        disturbance parameters; a pytree, so ``jit``, ``vmap`` and ``grad`` over it work.
+
+    Returns
+    -------
+    (4,) array
+        ``(qdot, qddot, P1dot, P2dot)``.
     """
     p = args.plant
     # eqs. (2)-(3) and the gravity term from one sine/cosine pair (cos(q + beta0) by the addition
@@ -341,7 +356,21 @@ def equilibrium_pressures(q, p: PlantParams, torque_offset=0.0):
 
 
 def equilibrium_state(q, p: PlantParams, torque_offset=0.0):
-    """The arm at rest at angle q with static pressures (7)-(8): ``(q, 0, P1, P2)``."""
+    """The arm at rest at angle q with static pressures (7)-(8): ``(q, 0, P1, P2)``.
+
+    Parameters
+    ----------
+    q : float or array
+        Angle, rad.
+    p : PlantParams
+    torque_offset : float
+        Constant torque (N m) the pressures must also hold, e.g. a disturbance offset.
+
+    Returns
+    -------
+    (4,) array
+        ``(q, 0, P1, P2)`` with ``P1 + P2 = P_s`` and the load pressure that balances gravity.
+    """
     P1, P2 = equilibrium_pressures(q, p, torque_offset)
     return jnp.stack([jnp.asarray(q, dtype=float), jnp.zeros(()), P1, P2])
 
@@ -365,6 +394,26 @@ def check_feasibility(p: PlantParams, q_min_rad: float, q_max_rad: float, *, mar
     at q if the load pressure of eq. (1) at rest lies inside that range, with a relative
     ``margin`` of it left over for motion. Raises :class:`ConfigError` naming the supply pressure
     that would be needed (or returns the verdict with ``raise_error=False``).
+
+    Parameters
+    ----------
+    p : PlantParams
+    q_min_rad, q_max_rad : float
+        Angle range, rad (checked at 721 points).
+    margin : float
+        Share of the load pressure to be left over for motion (0: holding at rest suffices).
+    raise_error : bool
+        Raise on an infeasible set (default) or return the verdict.
+
+    Returns
+    -------
+    Feasibility
+        The verdict, the load-pressure range needed and available, and the supply pressure needed.
+
+    Raises
+    ------
+    ConfigError
+        If ``raise_error`` and the supply pressure cannot hold the arm (field ``Ps``).
     """
     q = np.linspace(q_min_rad, q_max_rad, 721)
     PL = np.asarray(load_pressure_needed(q, p))

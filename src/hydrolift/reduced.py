@@ -32,7 +32,17 @@ __all__ = [
 
 
 def theta_true(p: PlantParams):
-    """The true parameter vector of eq. (17) for a plant parameter set."""
+    """The true parameter vector of eq. (17) for a plant parameter set.
+
+    Parameters
+    ----------
+    p : PlantParams
+
+    Returns
+    -------
+    (6,) array
+        ``[m/J, B/J, A_f/J, beta_e k_t/J, beta_e/J, beta_e C_t/J]``.
+    """
     return jnp.stack(
         [p.m / p.J, p.B / p.J, p.Af / p.J, p.beta_e * p.kt / p.J, p.beta_e / p.J, p.beta_e * p.Ct / p.J]
     )

@@ -22,6 +22,7 @@ import dataclasses
 import hashlib
 import math
 import os
+import shutil
 import tempfile
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -976,6 +977,18 @@ class Reproduction:
         return metrics_rows([r for runs in self.runs.values() for r in runs.values()])
 
 
+def _publish(stage: Path, final: Path, files: Sequence[Path]) -> list[Path]:
+    """Move every file written under ``stage`` to the same place under ``final`` (each move an
+    atomic rename within one file system); returns the new paths of ``files``."""
+    for folder, _, names in os.walk(stage):
+        for name in sorted(names):
+            source = Path(folder) / name
+            target = final / source.relative_to(stage)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(source, target)
+    return [final / Path(f).relative_to(stage) for f in files]
+
+
 def reproduce(
     out_dir: str | os.PathLike = "out/reproduce",
     *,
@@ -1032,60 +1045,68 @@ def reproduce(
         duration = max(PAPER_TS_S, ref.duration_s * duration_scale)
         specs[case] = [RunSpec(case, c, ps, gs, ref, duration, PAPER_TS_S, substeps, plant_set, gains) for c in CONTROLLER_NAMES]
         check_run_feasible(specs[case][0])
-    out = check_output_folder(out_dir, REPRODUCE_FILES, force)  # after every other check, before any simulation
-
-    timings: dict[str, float] = {}
-    runs: dict[str, dict[str, RunResult]] = {}
-    files: list[Path] = []
-
-    def save_case(case: str) -> list[Path]:
-        """Files and figures of one case; runs on the writer thread while the next case simulates."""
-        written: list[Path] = []
-        t0 = time.perf_counter()
-        for c, r in runs[case].items():
-            written += write_run(r, out / case / c)
-        timings[f"{case}_files"] = time.perf_counter() - t0
-        say(f"      {case}: time series and metrics written ({timings[f'{case}_files']:.1f} s)")
-        if figures:
-            from . import plotting
-
-            t0 = time.perf_counter()
-            written += plotting.plot_case(case, {c: r.series for c, r in runs[case].items()},
-                                          {c: r.metrics for c, r in runs[case].items()}, out / "figures",
-                                          paper_figures=list(PAPER_FIGURES[case]))
-            timings[f"{case}_figures"] = time.perf_counter() - t0
-            say(f"      {case}: figures drawn ({timings[f'{case}_figures']:.1f} s)")
-        return written
-
-    # One writer thread: formatting CSV text and drawing figures is Python work, which overlaps
-    # with the next case's simulation (XLA runs without the GIL). On an interrupt the file being
-    # written is finished (each file is atomic anyway) and nothing further is started.
-    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="hydrolift-writer")
+    final = check_output_folder(out_dir, REPRODUCE_FILES, force)  # after every other check, before any simulation
+    # Everything is written into a staging folder inside the output folder and moved into place
+    # only once complete: an interrupted or failed reproduction leaves the earlier results as
+    # they were (not a mix of new and old files), and the staging folder is removed.
+    out = Path(tempfile.mkdtemp(prefix=".hydrolift-staging.", dir=final))
     try:
-        pending = []
-        for i, case in enumerate(CASES, start=1):
-            s0 = specs[case][0]
-            say(f"[{i}/{len(CASES)}] {case}: simulating ADRAC, ADRC, AC in one batched call "
-                f"({s0.n_samples * s0.Ts:g} s, {s0.n_samples} samples each; includes compilation)")
-            t0 = time.perf_counter()
-            results = simulate_case(specs[case])
-            timings[f"{case}_simulation"] = time.perf_counter() - t0
-            runs[case] = {r.spec.controller: r for r in results}
-            say(f"      {case}: simulated in {timings[f'{case}_simulation']:.1f} s")
-            for r in results:
-                if r.status != "ok":
-                    say(f"      {case}/{r.spec.controller}: FAULT {r.status} at t = {r.fault_time_s:.6g} s")
-            pending.append(pool.submit(save_case, case))
-        for job in pending:
-            files += job.result()
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
 
-    rows = metrics_rows([r for rs in runs.values() for r in rs.values()])
-    files.append(hio.write_metrics_csv(out / "metrics.csv", rows, METRICS_CSV_COLUMNS))
-    claims = check_claims({case: {c: r.metrics for c, r in rs.items()} for case, rs in runs.items()})
-    timings["total"] = time.perf_counter() - t_start
-    rep = Reproduction(out, runs, claims, timings, files, float(duration_scale), figures)
-    rep.files.append(hio.write_text(out / "report.md", report_markdown(rep)))
-    say(f"      report written: {out / 'report.md'}")
+        timings: dict[str, float] = {}
+        runs: dict[str, dict[str, RunResult]] = {}
+        files: list[Path] = []
+
+        def save_case(case: str) -> list[Path]:
+            """Files and figures of one case; runs on the writer thread while the next case simulates."""
+            written: list[Path] = []
+            t0 = time.perf_counter()
+            for c, r in runs[case].items():
+                written += write_run(r, out / case / c)
+            timings[f"{case}_files"] = time.perf_counter() - t0
+            say(f"      {case}: time series and metrics written ({timings[f'{case}_files']:.1f} s)")
+            if figures:
+                from . import plotting
+
+                t0 = time.perf_counter()
+                written += plotting.plot_case(case, {c: r.series for c, r in runs[case].items()},
+                                              {c: r.metrics for c, r in runs[case].items()}, out / "figures",
+                                              paper_figures=list(PAPER_FIGURES[case]))
+                timings[f"{case}_figures"] = time.perf_counter() - t0
+                say(f"      {case}: figures drawn ({timings[f'{case}_figures']:.1f} s)")
+            return written
+
+        # One writer thread: formatting CSV text and drawing figures is Python work, which overlaps
+        # with the next case's simulation (XLA runs without the GIL). On an interrupt the file being
+        # written is finished (each file is atomic anyway) and nothing further is started.
+        pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="hydrolift-writer")
+        try:
+            pending = []
+            for i, case in enumerate(CASES, start=1):
+                s0 = specs[case][0]
+                say(f"[{i}/{len(CASES)}] {case}: simulating ADRAC, ADRC, AC in one batched call "
+                    f"({s0.n_samples * s0.Ts:g} s, {s0.n_samples} samples each; includes compilation)")
+                t0 = time.perf_counter()
+                results = simulate_case(specs[case])
+                timings[f"{case}_simulation"] = time.perf_counter() - t0
+                runs[case] = {r.spec.controller: r for r in results}
+                say(f"      {case}: simulated in {timings[f'{case}_simulation']:.1f} s")
+                for r in results:
+                    if r.status != "ok":
+                        say(f"      {case}/{r.spec.controller}: FAULT {r.status} at t = {r.fault_time_s:.6g} s")
+                pending.append(pool.submit(save_case, case))
+            for job in pending:
+                files += job.result()
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+        rows = metrics_rows([r for rs in runs.values() for r in rs.values()])
+        files.append(hio.write_metrics_csv(out / "metrics.csv", rows, METRICS_CSV_COLUMNS))
+        claims = check_claims({case: {c: r.metrics for c, r in rs.items()} for case, rs in runs.items()})
+        timings["total"] = time.perf_counter() - t_start
+        rep = Reproduction(final, runs, claims, timings, files, float(duration_scale), figures)
+        rep.files.append(hio.write_text(out / "report.md", report_markdown(rep)))
+        rep.files = _publish(out, final, rep.files)
+        say(f"      report written: {final / 'report.md'}")
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
     return rep

@@ -751,11 +751,39 @@ def simulate_batch(
     limits: Limits | None = None,
     in_axes=(0, 0, None, 0, 0, None, 0),
 ) -> Trajectory:
-    """Simulate a batch of runs in one compiled, ``vmap``-ped call.
+    """Simulate a batch of runs in one compiled, ``vmap``-ped call, with full trajectories.
 
     Every argument may carry a leading batch axis; ``in_axes`` says which do, in the order
     ``(controllers, plants, references, valves, disturbances, limits, x0)`` (0: batched,
-    None: shared). The result is a :class:`Trajectory` whose arrays have a leading batch axis.
+    None: shared). For metrics only (no trajectories kept, any batch size) use
+    :func:`hydrolift.batch.run_batch`.
+
+    Parameters
+    ----------
+    controllers
+        A controller pytree, batched with :func:`hydrolift.params.stack` (e.g. ADRAC, ADRC, AC).
+    plants : PlantParams
+        One plant, or stacked plants.
+    references : (N, 4) or (B, N, 4) array
+        As for :func:`simulate`.
+    valves, disturbances
+        One or stacked :class:`ValveParams`, :class:`DisturbanceParams`.
+    Ts, substeps, log_every, limits
+        As for :func:`simulate` (shared by the batch).
+    x0 : (4,) or (B, 4) array, optional
+        Initial states; default: each plant at rest at its reference's first angle.
+    in_axes : tuple of 7 (0 or None)
+        Which arguments are batched.
+
+    Returns
+    -------
+    Trajectory
+        Its arrays have a leading batch axis; ``Trajectory.select(i)`` is run i.
+
+    Raises
+    ------
+    ConfigError
+        For a bad ``substeps``, ``log_every``, ``Ts``, ``in_axes`` or controller, or float32 JAX.
     """
     _check_static_settings(substeps, log_every, Ts)
     _check_controller(controllers)

@@ -328,12 +328,29 @@ class ADRAC:
 
 
 def adrac(gains: ADRACGains, model: PlantParams, Ts: float) -> ADRAC:
-    """The ADRAC of Section 3 with the given gains."""
+    """The ADRAC of Section 3 with the given gains.
+
+    Parameters
+    ----------
+    gains : ADRACGains
+        Gains, bounds and initial estimates (:func:`hydrolift.load_gains`).
+    model : PlantParams
+        What the controller knows of the arm (geometry, areas, volumes, pressures, J, g).
+    Ts : float
+        Sample time, s.
+
+    Returns
+    -------
+    ADRAC
+    """
     return ADRAC(gains, model, Ts)
 
 
 def adrc(gains: ADRACGains, model: PlantParams, Ts: float) -> ADRAC:
-    """ADRC baseline of Section 4: the ADRAC with ``Gamma = 0`` (no parameter adaptation)."""
+    """ADRC baseline of Section 4: the ADRAC with ``Gamma = 0`` (no parameter adaptation).
+
+    Parameters and return value as :func:`adrac`; theta_hat stays at ``gains.theta_hat0``.
+    """
     return ADRAC(gains.replace(Gamma=(0.0,) * 6), model, Ts)
 
 
@@ -341,6 +358,7 @@ def ac(gains: ADRACGains, model: PlantParams, Ts: float) -> ADRAC:
     """AC baseline of Section 4: the ADRAC with ``omega_o1 = omega_o2 = 0`` (no disturbance compensation).
 
     With zero bandwidth the observers receive no innovation: ``xe1hat`` and ``xe2hat`` stay at
-    their initial value 0, so eqs. (36) and (40) compensate no disturbance.
+    their initial value 0, so eqs. (36) and (40) compensate no disturbance. Parameters and
+    return value as :func:`adrac`.
     """
     return ADRAC(gains.replace(omega_o1=0.0, omega_o2=0.0), model, Ts)
