@@ -481,3 +481,30 @@ def test_a_controller_that_is_not_a_pytree_of_arrays_is_refused(bad):
     with pytest.raises(hl.ConfigError) as err:
         hl.simulate(ctrl, ps.plant, np.tile([0.2, 0, 0, 0], (4, 1)), valve=ps.valve, disturbance=ps.disturbance, Ts=TS)
     assert err.value.field == "controller" and "init" in str(err.value)
+
+
+def test_a_pair_of_plain_functions_is_a_controller():
+    """hydrolift.controller(init, step) turns two functions into a controller: the same PD law
+    as closures and with traced params gives, bit for bit, the run of the pytree version; a
+    change of params reuses the compilation."""
+    import jax.numpy as jnp
+
+    import hydrolift as hl
+    from hydrolift.simulate import _run
+
+    ps = hl.load_plant_set("paper")
+    n = 400
+    ref = np.zeros((n, 4))
+    ref[:, 0] = 0.2 + 0.01 * np.minimum(np.arange(n) * TS / 0.1, 1.0)
+    closures = hl.controller(lambda t0, y, r: jnp.zeros(()),
+                             lambda s, t, y, r: (-800.0 * (y[0] - r[0]) - 50.0 * y[1], s + t, {}))
+    step = lambda k, s, t, y, r: (-k[0] * (y[0] - r[0]) - k[1] * y[1], s + t, {})
+    init = lambda k, t0, y, r: jnp.zeros(())
+    run = lambda c: hl.simulate(c, ps.plant, ref, valve=ps.valve, disturbance=ps.disturbance, Ts=TS).to_numpy()
+    a = run(closures)
+    b = run(hl.controller(init, step, params=jnp.array([800.0, 50.0])))
+    np.testing.assert_array_equal(a.x, b.x)
+    np.testing.assert_array_equal(a.u, -800.0 * (a.x[:, 0] - ref[:, 0]) - 50.0 * a.x[:, 1])
+    before = _run._cache_size()
+    c = run(hl.controller(init, step, params=jnp.array([400.0, 50.0])))
+    assert _run._cache_size() == before and not np.array_equal(c.u, b.u)

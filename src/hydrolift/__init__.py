@@ -18,7 +18,7 @@ if _os.environ.get("HYDROLIFT_NO_X64", "") not in ("1", "true", "yes"):
 from .errors import ConfigError, HydroliftError  # noqa: E402
 from .params import DisturbanceParams, PlantParams, SimulationSettings, ValveParams  # noqa: E402
 from .config import PlantSet, load_gains, load_plant_set, shipped_sets  # noqa: E402
-from .controllers import ADRAC, ADRACGains, OpenLoop, ac, adrac, adrc  # noqa: E402
+from .controllers import ADRAC, ADRACGains, OpenLoop, ac, adrac, adrc, controller  # noqa: E402
 from .plant import check_feasibility, equilibrium_state, vector_field  # noqa: E402
 from .reduced import theta_true  # noqa: E402
 from .simulate import Limits, Trajectory, simulate, simulate_batch  # noqa: E402
@@ -43,6 +43,7 @@ __all__ = [
     "ADRAC",
     "ADRACGains",
     "OpenLoop",
+    "controller",
     "adrac",
     "adrc",
     "ac",

@@ -674,7 +674,8 @@ def _check_controller(controller) -> None:
     if bad:
         raise ConfigError("controller", f"{type(controller).__name__} with a leaf of type {bad[0]}",
                           "a pytree of numbers and arrays, e.g. a frozen dataclass registered with "
-                          "hydrolift.params.pytree_dataclass, whose init and step are methods (DEVELOPERS.md)")
+                          "hydrolift.params.pytree_dataclass, whose init and step are methods; for a pair of "
+                          "plain functions use hydrolift.controller(init, step) (DEVELOPERS.md)")
 
 
 def _check_static_settings(substeps, log_every, Ts) -> None:
