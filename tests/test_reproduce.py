@@ -317,3 +317,33 @@ def test_an_interrupted_forced_reproduction_leaves_the_earlier_results_as_they_w
     after = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
     assert after == before
     assert not [p for p in out.rglob(".*")]
+
+
+# ------------------------------------------------------------------------------------------------
+# the documented verdicts on the shipped configuration (full-length Case 1)
+# ------------------------------------------------------------------------------------------------
+
+
+def test_case1_verdicts_on_the_shipped_configuration_are_the_documented_ones():
+    """Case 1 at full length with the paper's parameters and gains (one batched call of the
+    three controllers, as `hydrolift reproduce` makes it): the claims' verdicts are those that
+    README.md and docs/claims.md state -- the order ADRAC < ADRC < AC CONFIRMED on max, mean and
+    RMS; the dead-zone error jump FAILED at the pre-set 0.1 s window; the convergence of
+    theta_hat FAILED with only theta_4 within 10 %. If a change moves a verdict, the documents
+    must change with it."""
+    from hydrolift.reproduce import CONTROLLER_NAMES, PAPER_TS_S, case_reference, simulate_case
+
+    ps, gains = hydrolift.load_plant_set("paper"), hydrolift.load_gains("adrac_paper")
+    ref = case_reference("case1")
+    specs = [RunSpec("case1", c, ps, gains, ref, ref.duration_s, PAPER_TS_S) for c in CONTROLLER_NAMES]
+    metrics = {"case1": {r.spec.controller: r.metrics for r in simulate_case(specs)}}
+    claims = {c["id"]: c for c in check_claims(metrics)}
+    order = {i: c["verdict"] for i, c in claims.items() if i.startswith("error_order.")}
+    assert order == {f"error_order.{m}": "CONFIRMED" for m in ("max_abs_error_deg", "mean_abs_error_deg", "rms_error_deg")}
+    dead_zone = [c for i, c in claims.items() if "dead_zone" in i]
+    convergence = [c for i, c in claims.items() if "conver" in i]
+    assert len(dead_zone) == 1 and dead_zone[0]["verdict"] == "FAILED"
+    assert len(convergence) == 1 and convergence[0]["verdict"] == "FAILED"
+    m = metrics["case1"]["adrac"]
+    assert m["max_abs_error_deg"] == pytest.approx(0.003114, rel=1e-3)
+    assert m["rms_error_deg"] == pytest.approx(0.0002282, rel=1e-3)
