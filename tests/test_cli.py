@@ -8,10 +8,14 @@ entry point in a subprocess.
 
 from __future__ import annotations
 
+import gc
 import json
 import math
+import re
+import signal
 import subprocess
 import sys
+import time
 import tomllib
 from importlib import resources
 from pathlib import Path
@@ -23,6 +27,7 @@ from scipy.integrate import solve_ivp
 
 import hydrolift
 from hydrolift.cli import run
+from hydrolift.config import load_gains
 from hydrolift.io import read_timeseries_csv
 from hydrolift.plant import PlantArgs, vector_field
 from hydrolift.reference import SplineReference, case1_reference
@@ -100,9 +105,27 @@ def _bad_toml(tmp_path):
          "Ps = 2100000.0"),
         (["simulate", "--case", "1", "--controller", "adrac", "--reference", "{tmp}/nope.csv", "--out", "{tmp}/o"], "nope.csv"),
         (["simulate", "--case", "1", "--controller", "adrac", "--angle-unit", "deg", "--out", "{tmp}/o"], "--angle-unit"),
-        (["simulate", "--case", "1", "--controller", "adrac", "--duration", "-1", "--out", "{tmp}/o"], "duration = -1.0"),
+        (["simulate", "--case", "1", "--controller", "adrac", "--duration", "-1", "--out", "{tmp}/o"],
+         "--duration: duration = -1.0 is not valid"),
+        (["simulate", "--case", "1", "--controller", "adrac", "--duration", "inf", "--out", "{tmp}/o"],
+         "--duration: duration = inf is not valid"),
+        (["simulate", "--case", "1", "--controller", "adrac", "--duration", "1e-4", "--out", "{tmp}/o"],
+         "--duration: duration = 0.0001 is not valid: expected at least one sample time Ts = 0.0005 s"),
+        # 2e12 samples: refused with the cap, not a MemoryError on allocating the reference table
+        (["simulate", "--case", "1", "--controller", "adrac", "--duration", "1e9", "--out", "{tmp}/o"],
+         "--duration: duration = 1000000000.0 is not valid: expected at most 1e+07 samples, i.e. a duration <= 5000 s"),
+        (["simulate", "--case", "1", "--controller", "adrac", "--v-max", "2", "--out", "{tmp}/o"],
+         "--v-max applies to a --reference"),
+        (["simulate", "--case", "1", "--controller", "adrac", "--a-max", "2", "--out", "{tmp}/o"],
+         "--a-max applies to a --reference"),
+        (["simulate", "--case", "1", "--controller", "adrac", "--max-gap", "1", "--out", "{tmp}/o"],
+         "--max-gap applies to a --reference"),
+        (["simulate", "--case", "1", "--controller", "adrac", "--spline-degree", "7", "--out", "{tmp}/o"],
+         "--spline-degree applies to a --reference"),
         (["simulate", "--case", "1", "--controller", "adrac", "--duration", "abc", "--out", "{tmp}/o"], "--duration"),
-        (["simulate", "--case", "1", "--controller", "adrac", "--substeps", "0", "--out", "{tmp}/o"], "substeps = 0"),
+        (["simulate", "--case", "1", "--controller", "adrac", "--substeps", "0", "--out", "{tmp}/o"], "--substeps: substeps = 0"),
+        (["simulate", "--case", "1", "--controller", "adrac", "--substeps", "0", "--duration", "1", "--out", "{tmp}/o"],
+         "--substeps: substeps = 0"),
         (["reproduce", "--out", "{tmp}/r", "--substeps", "0"], "substeps = 0"),
         (["reproduce", "--out", "{tmp}/r", "--duration-scale", "2"], "--duration-scale"),
         (["frobnicate"], "No such command"),
@@ -162,6 +185,13 @@ def test_help_on_every_command(capsys):
         assert run(args) == 0
         out = capsys.readouterr().out
         assert out.startswith("Usage: hydrolift")
+        if args == ["--help"]:
+            statuses = " ".join(out.split()).split("Exit statuses:")[1]
+            for status in ("0 ok", "2 configuration or usage error", "3 a run faulted", "1 internal error", "130 interrupted"):
+                assert status in statuses, out
+        if args == ["simulate", "--help"]:
+            for option in ("--v-max DEG/S", "--a-max DEG/S2", "--max-gap S", "--spline-degree [5|7]"):
+                assert option in out, out
     assert run(["reproduce", "--help"]) == 0
     assert "--duration-scale" not in capsys.readouterr().out  # hidden
 
@@ -328,7 +358,181 @@ def test_a_reference_outside_the_cylinder_reach_is_refused(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
+LIFT_CSV = "t_s,q_deg\n0,2\n0.4,2\n0.8,3\n1.2,5\n1.6,6.5\n2.0,7\n"  # as in the test above
+
+
+def spline_peaks_deg(csv: Path, degree: int = 5) -> tuple[float, float]:
+    """Peak |velocity| (deg/s) and |acceleration| (deg/s^2) of the CSV's spline on a 1 ms grid."""
+    table = SplineReference.from_csv(csv, degree=degree).evaluate(np.linspace(0.0, 2.0, 2001))
+    return float(np.degrees(np.max(np.abs(table[:, 1])))), float(np.degrees(np.max(np.abs(table[:, 2]))))
+
+
+@pytest.mark.parametrize("option, column", [("--v-max", 0), ("--a-max", 1)])
+def test_a_too_fast_reference_csv_is_refused_by_the_limit_options(tmp_path, capsys, option, column):
+    """A limit 5 % below the spline's peak: exit 2, one line naming the file, the option as typed
+    (deg/s, deg/s^2) and the peak; nothing simulated. 5 % above it: accepted (checked in Python)."""
+    csv = tmp_path / "lift.csv"
+    csv.write_text(LIFT_CSV)
+    peak = spline_peaks_deg(csv)[column]
+    assert peak > 1.0  # a real lift: 5.2 deg/s, 10.3 deg/s^2
+    limit = round(0.95 * peak, 3)
+    code = run(["simulate", "--case", "1", "--controller", "adrac", "--reference", str(csv), option, str(limit),
+                "--out", str(tmp_path / "o")])
+    line = one_error_line(capsys.readouterr().err)
+    assert code == 2
+    per = "s" if option == "--v-max" else "s^2"
+    assert line.startswith(f"hydrolift: error: {csv}: {option} = {limit!r} is not valid"), line
+    shown = re.search(rf"its peak \|(velocity|acceleration)\| is (\S+) deg/{re.escape(per)} at t = ", line)
+    assert shown and float(shown.group(2)) == pytest.approx(peak, rel=1e-3)  # checked on a coarser grid
+    assert f"above the limit {limit:g} deg/{per} ({math.radians(limit):.6g} rad/{per})" in line
+    assert not (tmp_path / "o").exists()
+    limits = {"v_max_rad_s" if option == "--v-max" else "a_max_rad_s2": math.radians(1.05 * peak)}
+    SplineReference.from_csv(csv, **limits)  # what the option passes, just above the peak: fine
+
+
+def test_a_gap_above_max_gap_is_refused(tmp_path, capsys):
+    """1000 s between two rows with --max-gap 1: exit 2, naming the line, the option and the gap;
+    without the option the same file is a valid reference."""
+    csv = tmp_path / "gap.csv"
+    csv.write_text("t_s,q_deg\n0,2\n0.4,2\n0.8,3\n1000.8,5\n1001.2,6.5\n1001.6,7\n")
+    code = run(["simulate", "--case", "1", "--controller", "adrac", "--reference", str(csv), "--max-gap", "1",
+                "--out", str(tmp_path / "o")])
+    line = one_error_line(capsys.readouterr().err)
+    assert code == 2
+    assert f"{csv}: reference.t (line 5) = 1000.8 is not valid" in line
+    assert "at most --max-gap = 1 s after the previous row (line 4, t = 0.8 s); the gap is 1000 s" in line
+    assert not (tmp_path / "o").exists()
+    assert SplineReference.from_csv(csv).duration_s == 1001.6
+
+
+def test_a_reference_within_the_limits_runs_with_a_degree_7_spline(tmp_path, capsys):
+    """8 samples, limits 1 % above the peaks of the degree-7 spline, --max-gap 0.4: exit 0; the
+    reference rows are that spline (zero jerk at both ends, unlike the quintic's) and the record
+    says degree 7."""
+    csv = tmp_path / "lift8.csv"
+    csv.write_text("t_s,q_deg\n0,2\n0.3,2\n0.6,2.5\n0.9,3.5\n1.2,5\n1.5,6.2\n1.8,6.9\n2.0,7\n")
+    v, a = spline_peaks_deg(csv, degree=7)
+    out = tmp_path / "o"
+    code = run(["simulate", "--case", "1", "--controller", "adrac", "--reference", str(csv), "--spline-degree", "7",
+                "--v-max", f"{1.01 * v:.6g}", "--a-max", f"{1.01 * a:.6g}", "--max-gap", "0.4", "--out", str(out)])
+    assert code == 0, capsys.readouterr().err
+    d = read_timeseries_csv(out / "timeseries.csv")
+    expected = SplineReference.from_csv(csv, degree=7).evaluate(np.arange(N) * TS)
+    np.testing.assert_array_equal(d["q_ref"], expected[:, 0])
+    np.testing.assert_array_equal(d["dddq_ref"], expected[:, 3])
+    assert abs(d["dddq_ref"][0]) < 1e-9
+    assert abs(SplineReference.from_csv(csv).evaluate(np.array([0.0]))[0, 3]) > 1e-3  # the default quintic's is not 0
+    m = strict_json(out / "metrics.json")
+    assert m["status"] == "ok" and m["params"]["reference"]["degree"] == 7
+    assert run(["simulate", "--case", "1", "--controller", "adrac", "--reference", str(csv), "--spline-degree", "7",
+                "--v-max", f"{0.99 * v:.6g}", "--out", str(tmp_path / "o2")]) == 2  # the degree-7 spline's own peak
+
+
+def test_a_too_small_v02_names_the_plant_file_not_the_reference(tmp_path, capsys):
+    """V02 = 1e-3 m^3 empties the rod-side chamber at 4.35 deg, within the arm's geometric reach:
+    the error is the plant file's V02 (with the V02 the Case 1 lift needs), not the case's reference."""
+    text = resources.files("hydrolift.data").joinpath("paper.toml").read_text()
+    plant = tmp_path / "small_v02.toml"
+    plant.write_text(text.replace("V02 = 3.04e-2 ", "V02 = 1.0e-3 "))
+    code = run(["simulate", "--case", "1", "--controller", "adrac", "--params", str(plant), "--out", str(tmp_path / "o")])
+    line = one_error_line(capsys.readouterr().err)
+    assert code == 2
+    p = shipped("paper")["plant"]
+    stroke = math.sqrt(p["L1"] ** 2 + p["L3"] ** 2 - 2 * p["L1"] * p["L3"] * math.cos(math.radians(45) + p["q0"])) - p["L2"]
+    assert line.startswith(f"hydrolift: error: plant set {str(plant)!r}: V02 = 0.001 is not valid"), line
+    assert f"a dead volume above A2 x_p = {p['A2'] * stroke:.6g} m^3 at q = 45.0000 deg" in line
+    assert "reference" not in line
+    assert not (tmp_path / "o").exists()
+
+
+def test_destabilising_observer_gains_fault_after_pre_fault_rows(tmp_path, capsys):
+    """omega_o1 = omega_o2 = 3000 rad/s (15 times the paper's; omega Ts = 1.5): |u| exceeds
+    u_max = 100 V a few ms in. Exit 3, the fault time on the one fault line, null error metrics,
+    and pre_fault figures that are those of the CSV rows before the fault."""
+    text = resources.files("hydrolift.data").joinpath("adrac_paper.toml").read_text()
+    gains = tmp_path / "fast_observers.toml"
+    gains.write_text(text.replace("omega_o1 = 200.0", "omega_o1 = 3000.0").replace("omega_o2 = 200.0", "omega_o2 = 3000.0"))
+    assert load_gains(gains).omega_o1 == 3000.0 and load_gains(gains).omega_o2 == 3000.0
+    out = tmp_path / "o"
+    code = run(["simulate", "--case", "1", "--controller", "adrac", "--gains", str(gains), "--duration", str(DURATION),
+                "--out", str(out)])  # 2 s as the session run: the compiled function is reused; the fault ends it
+    err = capsys.readouterr().err
+    assert code == 3
+    m = strict_json(out / "metrics.json")
+    t_fault = m["fault_time_s"]
+    assert m["status"] == "u_out_of_bound" and 0.001 < t_fault < 0.1
+    fault_lines = [ln for ln in err.splitlines() if "fault:" in ln]
+    assert len(fault_lines) == 1 and f"u_out_of_bound at t = {t_fault:.6g} s" in fault_lines[0]
+    assert all(m[k] is None for k in ("max_abs_error_deg", "mean_abs_error_deg", "rms_error_deg", "final_max_abs_error_deg",
+                                      "final_rms_error_deg", "theta_final"))
+    d = read_timeseries_csv(out / "timeseries.csv")
+    before = d["t"] < t_fault
+    pre = m["pre_fault"]
+    assert pre["rows"] == int(np.count_nonzero(before)) == round(t_fault / TS) >= 2
+    assert pre["t_last_s"] == d["t"][before][-1]
+    e = np.degrees(d["q"][before] - d["q_ref"][before])
+    assert pre["max_abs_error_deg"] == pytest.approx(np.max(np.abs(e)), rel=1e-12) and pre["max_abs_error_deg"] > 0
+    assert pre["rms_error_deg"] == pytest.approx(np.sqrt(np.mean(e ** 2)), rel=1e-12)
+    assert pre["max_abs_u_V"] == pytest.approx(np.max(np.abs(d["u"][before])), rel=1e-15)
+    assert all(math.isfinite(v) for v in pre.values())
+    assert np.max(np.abs(d["u"][before])) <= 100.0 < abs(d["u"][round(t_fault / TS)])  # the row at the fault is u's
+
+
+def test_sigterm_exits_130_and_leaves_no_temporary_file(tmp_path):
+    """`timeout`/`kill` while timeseries.csv is being written: exit 130, one line, no *.tmp left
+    (SIGTERM is turned into KeyboardInterrupt, and the atomic writer removes its temporary)."""
+    out = tmp_path / "o"
+    proc = subprocess.Popen([str(HYDROLIFT), "simulate", "--case", "1", "--controller", "ac", "--duration", "100",
+                             "--out", str(out)], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    try:
+        while not list(out.glob("*.tmp")) and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        writing = bool(list(out.glob("*.tmp")))
+        proc.send_signal(signal.SIGTERM)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert writing, "the run ended before timeseries.csv was being written"
+    assert proc.returncode == 130, stderr
+    assert "Traceback" not in stderr
+    errors = [ln for ln in stderr.splitlines() if ln.strip() and not ln.startswith("[")]  # not the progress lines
+    assert errors == ["hydrolift: interrupted (files already written are complete; none is half-written)"], stderr
+    assert sorted(p.name for p in out.iterdir()) == []  # no temporary, and no timeseries.csv: none was completed
+    assert "wrote" not in stdout
+
+
+def test_a_sigterm_lost_in_a_gc_callback_is_delivered_again():
+    """A SIGTERM handled inside a gc callback (JAX has one) raises KeyboardInterrupt where Python
+    ignores it; the CLI's unraisable hook raises the signal again, so it still stops the command."""
+    from hydrolift.cli import _SigtermAsInterrupt
+
+    armed, where = [True], []
+
+    def callback(phase, info):
+        if phase == "start" and armed:
+            armed.clear()
+            signal.raise_signal(signal.SIGTERM)
+            where.extend(range(3))  # bytecode: the handler runs here, in the callback, and its exception is lost
+
+    gc.callbacks.append(callback)
+    previous = signal.getsignal(signal.SIGTERM)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with _SigtermAsInterrupt():
+                gc.collect()
+                deadline = time.monotonic() + 5.0
+                while time.monotonic() < deadline:
+                    time.sleep(0.001)
+        assert where == []  # the interrupt was raised in the callback, before its last line
+    finally:
+        gc.callbacks.remove(callback)
+    assert signal.getsignal(signal.SIGTERM) is previous  # restored
+
+
 def test_a_faulted_run_exits_3_and_still_writes_its_files(tmp_path, capsys):
+    # the edge case of a fault at t = 0 (no pre-fault rows; test_destabilising_observer_gains_... has some):
     # theta_hat0_4 = 1e-6 (400 times below the paper's): eq. (40) divides by it, |u(0)| >> u_max = 100 V
     text = resources.files("hydrolift.data").joinpath("adrac_paper.toml").read_text()
     gains = tmp_path / "weak.toml"

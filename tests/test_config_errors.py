@@ -790,6 +790,20 @@ def test_simulation_settings(Ts, substeps, duration, field):
     assert_names(info.value, field, "run settings")
 
 
+def test_settings_cap_the_number_of_samples():
+    """duration 1e9 s (2e12 samples, ~1 PB of trajectory) is refused with the cap in the message;
+    the cap itself, 1e7 samples = 5000 s at Ts = 0.5 ms, passes."""
+    assert check_settings(5e-4, 4, 5000.0).n_samples == validation.MAX_SAMPLES == 10_000_000
+    for duration in (5000.001, 1e9):
+        with pytest.raises(ConfigError) as info:
+            check_settings(5e-4, 4, duration, source="command line")
+        assert_names(info.value, "duration", "command line", "at most 1e+07 samples", "duration <= 5000 s", "5 GB")
+    assert f"{2e12:.3g} samples would need about {2e12 * 500 / 1e9:.3g} GB" in str(info.value)
+    with pytest.raises(ConfigError) as info:  # the cap is on samples: a 10 times longer Ts allows 10 times longer
+        validate_run(PAPER, GAINS, 5e-3, 4, 50001.0, [0.0, 0.5])
+    assert_names(info.value, "duration", "run settings", "duration <= 50000 s")
+
+
 def test_settings_accept_numpy_scalars():
     s = check_settings(np.float64(5e-4), np.int64(4), np.float64(40.0))
     assert s.n_samples == 80000
@@ -812,16 +826,44 @@ def test_validate_run_rejects_each_kind_of_fault(tmp_path):
     with pytest.raises(ConfigError) as info:
         validate_run(literal, GAINS, 5e-4, 4, 40.0, q, plant_source="--params paper_table1_literal")
     assert info.value.source == "--params paper_table1_literal"
-    with pytest.raises(ConfigError) as info:  # reach
+    with pytest.raises(ConfigError) as info:  # reach: below 0 deg the piston retracts past its stop
+        validate_run(PAPER, GAINS, 5e-4, 4, 40.0, np.append(q, -1 * DEG), reference_source="my_ref.csv")
+    assert_names(info.value, "reference angle [100]", "my_ref.csv", "x_p = L - L2")
+    reach = cylinder_reach(P)
+    with pytest.raises(ConfigError) as info:  # q + q0 = 195 deg: no dead volume makes the lever arm positive
+        validate_run(PAPER, GAINS, 5e-4, 4, 40.0, np.append(q, 180 * DEG), reference_source="my_ref.csv")
+    assert_names(info.value, "reference angle [100]", "my_ref.csv", "lever arm", f"{math.degrees(reach[1]):.4f} deg")
+    with pytest.raises(ConfigError) as info:  # 80 deg: within the geometric reach, past this V02's stroke
         validate_run(PAPER, GAINS, 5e-4, 4, 40.0, np.append(q, 80 * DEG), reference_source="my_ref.csv")
-    assert_names(info.value, "reference angle [100]", "my_ref.csv", "V2")
+    assert_names(info.value, "V02", "plant set 'paper'", "80.0000 deg", f"reaches only -0.0074 deg to "
+                                                                        f"{math.degrees(reach[1]):.4f} deg")
     small_v02 = PlantSet("small", P.replace(V02=1e-2), PAPER.valve, PAPER.disturbance)
-    with pytest.raises(ConfigError) as info:  # the dead volume, as reach of the reference
+    with pytest.raises(ConfigError) as info:  # the dead volume: the plant's, not the reference's
         validate_run(small_v02, GAINS, 5e-4, 4, 40.0, q, reference_times_s=np.arange(100) * 0.4)
-    assert info.value.field.startswith("reference angle (t = ") and "V2" in str(info.value)
+    assert_names(info.value, "V02", "plant set 'small'", "V2 = V02 - A2 x_p")
     with pytest.raises(ConfigError) as info:  # observers
         validate_run(PAPER, SimpleNamespace(omega_o1=1e110, omega_o2=200.0), 5e-4, 4, 40.0, q, gains_source="my_gains.toml")
     assert_names(info.value, "omega_o1", "my_gains.toml")
+
+
+def test_too_small_v02_in_a_plant_file_names_the_file_and_v02(tmp_path):
+    """V02 = 1e-3 m^3 empties the rod-side chamber at 4.35 deg: the Case 1 lift (0-45 deg) is
+    within the arm's geometric reach, so the error is the plant file's V02, with the V02 that
+    would do (A2 x_p(45 deg)) and the reach of this one."""
+    path = write(tmp_path, set_value(PLANT_TEXT, "V02", "1.0e-3"), "small_v02.toml")
+    ps = load_plant_set(path)
+    q = np.linspace(0.0, 45 * DEG, 100)
+    with pytest.raises(ConfigError) as info:
+        validate_run(ps, GAINS, 5e-4, 4, 40.0, q, reference_times_s=np.arange(100) * 0.4,
+                     plant_source=f"plant set {str(path)!r}", reference_source="case1 reference")
+    needed = P.A2 * float(validation._geometry(P, np.array([45 * DEG])).xp[0])
+    lo, hi = cylinder_reach(ps.plant)
+    assert 4.3 < math.degrees(hi) < 4.4
+    assert_names(info.value, "V02", f"plant set {str(path)!r}", f"above A2 x_p = {needed:.6g} m^3 at q = 45.0000 deg",
+                 f"reaches only {math.degrees(lo):.4f} deg to {math.degrees(hi):.4f} deg")
+    assert info.value.value == 1.0e-3
+    validate_run(load_plant_set(write(tmp_path, set_value(PLANT_TEXT, "V02", repr(needed * 1.001)), "v02_ok.toml")),
+                 GAINS, 5e-4, 4, 40.0, q)  # just above the needed V02: passes
 
 
 def test_validate_run_with_csv_samples_names_the_line(tmp_path):

@@ -495,6 +495,21 @@ def test_csv_velocity_and_acceleration_limits(tmp_path):
     assert found == pytest.approx(a_peak, rel=1e-4)
 
 
+def test_csv_limits_unit_sets_the_unit_of_the_limit_message(tmp_path):
+    """The same lift in a rad file: messages in rad/s by default, in deg/s with limits_unit="deg"
+    (the command line's --v-max is in deg/s)."""
+    ts = np.linspace(0.0, T10, 11)
+    qs = smoothstep_table(ts, QUINTIC)[:, 0]
+    path = write(tmp_path, "t_s,q_rad\n" + "\n".join(f"{float(t)!r},{float(q)!r}" for t, q in zip(ts, qs)) + "\n")
+    with pytest.raises(ConfigError) as info:
+        SplineReference.from_csv(path, v_max_rad_s=8.0 * DEG)
+    assert f"is {8.4375 * DEG:.6g} rad/s" in str(info.value) and f"limit {8.0 * DEG:.6g} rad/s" in str(info.value)
+    with pytest.raises(ConfigError) as info:
+        SplineReference.from_csv(path, v_max_rad_s=8.0 * DEG, limits_unit="deg")
+    assert "is 8.4375 deg/s" in str(info.value) and f"limit 8 deg/s ({8.0 * DEG:.6g} rad/s)" in str(info.value)
+    assert info.value.field == "v_max_rad_s" and info.value.value == 8.0 * DEG
+
+
 @pytest.mark.parametrize(
     "t, q, field",
     [

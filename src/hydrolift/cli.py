@@ -7,14 +7,17 @@ Commands::
 
 Exit statuses: 0 ok; 2 configuration or usage error (one line on stderr); 3 a run faulted
 (its files are still written, with the fault as their status); 1 unexpected internal error
-(one line; set ``HYDROLIFT_DEBUG=1`` for the traceback); 130 interrupted. Results go to files
-and a summary to stdout; progress and errors go to stderr. This is the only module that prints.
+(one line; set ``HYDROLIFT_DEBUG=1`` for the traceback); 130 interrupted (Ctrl-C or SIGTERM,
+which is handled as Ctrl-C: no temporary file is left). Results go to files and a summary to
+stdout; progress and errors go to stderr. This is the only module that prints.
 """
 
 from __future__ import annotations
 
 import contextlib
+import math
 import os
+import signal
 import sys
 import threading
 import time
@@ -84,6 +87,35 @@ def _option(name: str):
         raise err.with_source(name) from None
 
 
+# the limits of SplineReference.from_csv and the options that set them
+_LIMIT_OPTIONS = {"v_max_rad_s": "--v-max", "a_max_rad_s2": "--a-max", "max_gap_s": "--max-gap"}
+
+
+@contextlib.contextmanager
+def _limit_options(given: dict):
+    """Name the option, with the value as typed (deg/s, deg/s^2, s), in a reference's limit error."""
+    try:
+        yield
+    except ConfigError as err:
+        if err.field in _LIMIT_OPTIONS:
+            option = _LIMIT_OPTIONS[err.field]
+            raise ConfigError(option, given[option], err.valid, err.source or "command line") from None
+        if "max_gap_s =" in err.valid:  # a gap: the field names the CSV line
+            raise ConfigError(err.field, err.value, err.valid.replace("max_gap_s =", "--max-gap ="), err.source) from None
+        raise
+
+
+def _check_settings(Ts: float, substeps: int, duration: float, duration_source: str) -> None:
+    """Check the run settings before the run (and its reference table) is built: a bad or too
+    long duration names ``duration_source``, a bad --substeps the option."""
+    from .validation import check_settings
+
+    try:
+        check_settings(Ts, substeps, duration)
+    except ConfigError as err:
+        raise err.with_source("--substeps" if err.field == "substeps" else duration_source) from None
+
+
 @click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
 @click.version_option(__version__, prog_name="hydrolift")
 def cli() -> None:
@@ -91,7 +123,8 @@ def cli() -> None:
     11, 1788) under ADRAC, ADRC or AC, and reproduce the paper's simulation study.
 
     Exit statuses: 0 ok, 2 configuration or usage error, 3 a run faulted (files still written),
-    1 internal error. See docs/outputs.md for the files written.
+    1 internal error, 130 interrupted (Ctrl-C or SIGTERM; no half-written file is left). See
+    docs/outputs.md for the files written.
     """
 
 
@@ -108,29 +141,55 @@ def cli() -> None:
               help="Reference CSV (t_s, q_deg or q_rad) replacing the case's reference.")
 @click.option("--angle-unit", type=click.Choice(["rad", "deg"]), default=None,
               help="Angle unit of the --reference CSV (overrides its header).")
+@click.option("--v-max", "v_max", type=click.FloatRange(min=0.0, min_open=True), default=None, metavar="DEG/S",
+              help="Refuse a --reference whose spline's peak |velocity| exceeds this (deg/s).")
+@click.option("--a-max", "a_max", type=click.FloatRange(min=0.0, min_open=True), default=None, metavar="DEG/S2",
+              help="Refuse a --reference whose spline's peak |acceleration| exceeds this (deg/s^2).")
+@click.option("--max-gap", "max_gap", type=click.FloatRange(min=0.0, min_open=True), default=None, metavar="S",
+              help="Refuse a --reference with consecutive samples further apart than this (s).")
+@click.option("--spline-degree", type=click.Choice(["5", "7"]), default=None,
+              help="Degree of the --reference spline: 5 (default; rest at both ends) or 7 (also zero jerk "
+                   "there: C3 where it joins the holds; needs 8 samples).")
 @click.option("--duration", type=float, default=None, metavar="S",
               help="Run length in s (default: the reference's); past its end the reference holds its last value.")
 @click.option("--substeps", type=int, default=4, show_default=True, help="RK4 steps per 0.5 ms sample.")
 @click.option("--out", "out", required=True, metavar="DIR", help="Folder for timeseries.csv and metrics.json.")
 @click.option("--force", is_flag=True, help="Overwrite results already in DIR.")
 @click.pass_context
-def simulate_command(ctx, case, controller, params, gains, reference, angle_unit, duration, substeps, out, force):
+def simulate_command(ctx, case, controller, params, gains, reference, angle_unit, v_max, a_max, max_gap, spline_degree,
+                     duration, substeps, out, force):
     """Simulate one run and write DIR/timeseries.csv and DIR/metrics.json."""
     from .config import load_gains, load_plant_set
     from .reference import SplineReference
     from .reproduce import PAPER_TS_S, RUN_FILES, RunSpec, case_reference, check_output_folder, check_run_feasible, \
         simulate_run, write_run
 
-    if angle_unit is not None and reference is None:
-        raise click.UsageError("--angle-unit applies to a --reference CSV only", ctx)
+    limits = {"--v-max": v_max, "--a-max": a_max, "--max-gap": max_gap}
+    for name, value in (("--angle-unit", angle_unit), *limits.items(), ("--spline-degree", spline_degree)):
+        if value is not None and reference is None:
+            raise click.UsageError(f"{name} applies to a --reference CSV only", ctx)
+    for (name, value), unit in zip(limits.items(), ("deg/s", "deg/s^2", "s")):
+        if value is not None and not math.isfinite(value):  # FloatRange lets nan and inf through
+            raise ConfigError(name, value, f"a finite number > 0 ({unit})", "command line")
+    if duration is not None:  # before anything is loaded
+        _check_settings(PAPER_TS_S, substeps, duration, "--duration")
     with _option("--params"):
         ps = load_plant_set(params)
     with _option("--gains"):
         gs = load_gains(gains)
-    with _option("--reference"):
-        ref = SplineReference.from_csv(reference, angle_unit=angle_unit) if reference is not None else case_reference(case)
-    spec = RunSpec(f"case{case}", controller, ps, gs, ref, ref.duration_s if duration is None else duration,
-                   PAPER_TS_S, substeps, params, gains)
+    if reference is None:
+        ref = case_reference(case)
+    else:
+        with _option("--reference"), _limit_options(limits):
+            ref = SplineReference.from_csv(reference, angle_unit=angle_unit,
+                                           v_max_rad_s=None if v_max is None else math.radians(v_max),
+                                           a_max_rad_s2=None if a_max is None else math.radians(a_max),
+                                           max_gap_s=max_gap, degree=5 if spline_degree is None else int(spline_degree),
+                                           limits_unit="deg")
+    if duration is None:
+        duration = ref.duration_s
+        _check_settings(PAPER_TS_S, substeps, duration, getattr(ref, "source", None) or f"case{case} reference")
+    spec = RunSpec(f"case{case}", controller, ps, gs, ref, duration, PAPER_TS_S, substeps, params, gains)
     check_run_feasible(spec)  # before anything is simulated
     folder = check_output_folder(out, RUN_FILES, force)
     progress = _Progress()
@@ -234,13 +293,79 @@ def bench_command(json_path, batch_sizes, repeats, duration, seed, force):
     return EXIT_OK
 
 
+class _SigtermAsInterrupt:
+    """While a command runs, SIGTERM (``timeout``, ``kill``) raises KeyboardInterrupt, as Ctrl-C
+    does: the atomic writers remove their temporary file and the command exits 130.
+
+    A signal handler's exception is raised in whatever Python code runs at that moment; where
+    Python ignores exceptions (a gc callback, such as JAX's, or a ``__del__``) it is lost and the
+    run would go on. Such a loss reaches :func:`sys.unraisablehook`; a watchdog thread then
+    signals again until the interrupt is raised in ordinary code. Once it is, later SIGTERMs are
+    ignored, so that they cannot interrupt the clean-up.
+    """
+
+    def __init__(self):
+        self.in_flight = False  # a KeyboardInterrupt of ours is propagating
+        self.done = False
+        self.lock = threading.Lock()
+        self.watchdog = None
+
+    def handler(self, signum, frame) -> None:
+        if self.in_flight:
+            return
+        if self.watchdog is None:
+            self.watchdog = threading.Thread(target=self._resignal, daemon=True)
+            self.watchdog.start()
+        self.in_flight = True
+        raise KeyboardInterrupt
+
+    def unraisable(self, info) -> None:
+        if self.in_flight and isinstance(info.exc_value, KeyboardInterrupt):
+            self.in_flight = False  # lost; the last statement, so that a handler call here changes nothing
+            return
+        self.previous_hook(info)
+
+    def _resignal(self) -> None:
+        while True:
+            time.sleep(0.01)
+            with self.lock:  # never after __exit__ has restored the default action (which kills)
+                if self.done:
+                    return
+                if not self.in_flight:
+                    signal.raise_signal(signal.SIGTERM)
+
+    def __enter__(self):
+        try:
+            self.previous = signal.signal(signal.SIGTERM, self.handler)
+        except ValueError:  # not the main thread: signal handlers cannot be set there
+            self.installed = False
+            return self
+        self.installed = True
+        self.previous_hook, sys.unraisablehook = sys.unraisablehook, self.unraisable
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.installed:
+            with self.lock:
+                self.done = True
+            signal.signal(signal.SIGTERM, signal.SIG_DFL if self.previous is None else self.previous)
+            sys.unraisablehook = self.previous_hook
+
+
 def run(argv: list[str] | None = None) -> int:
     """Run the command line on ``argv`` (default ``sys.argv[1:]``) and return the exit status.
 
     Every error becomes one line on stderr: a usage or configuration error gives 2, an
-    unexpected one 1 (the traceback only with ``HYDROLIFT_DEBUG=1``).
+    unexpected one 1 (the traceback only with ``HYDROLIFT_DEBUG=1``), Ctrl-C or SIGTERM 130.
+    SIGTERM is handled only while Python code runs: during a long simulation (one compiled
+    call) it takes effect when that call returns, before any file is written.
     """
     args = sys.argv[1:] if argv is None else list(argv)
+    with _SigtermAsInterrupt():
+        return _run(args)
+
+
+def _run(args: list[str]) -> int:
     try:
         rv = cli.main(args=args, prog_name="hydrolift", standalone_mode=False)
     except click.exceptions.NoArgsIsHelpError as err:

@@ -85,8 +85,9 @@ def atomic_writer(path: str | os.PathLike, mode: str = "w", *, newline: str | No
         raise ValueError(f"mode must be 'w' or 'wb', not {mode!r}")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
+    tmp = None
+    try:  # an interrupt (Ctrl-C, SIGTERM via the CLI) as soon as mkstemp has returned still removes the file
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
         if mode == "w":
             f = os.fdopen(fd, "w", encoding="utf-8", newline=newline)
         else:
@@ -98,8 +99,9 @@ def atomic_writer(path: str | os.PathLike, mode: str = "w", *, newline: str | No
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes the file private; results are ordinary files
         os.replace(tmp, path)
     except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
+        if tmp is not None:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
         raise
 
 

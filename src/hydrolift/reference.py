@@ -631,6 +631,7 @@ class SplineReference:
         max_gap_s: float | None = None,
         name: str | None = None,
         degree: int = 5,
+        limits_unit: str | None = None,
     ) -> "SplineReference":
         """Fit a rest-to-rest quintic spline to the samples of a reference CSV file.
 
@@ -647,6 +648,9 @@ class SplineReference:
             As in :meth:`from_samples`.
         name : str, optional
             Label; defaults to the file's stem.
+        limits_unit : {"rad", "deg"}, optional
+            Unit of the peaks and limits in a limit's message (default: the file's; the command
+            line, whose limits are in deg, passes "deg").
 
         Returns
         -------
@@ -656,11 +660,12 @@ class SplineReference:
         labels = [f"line {n}" for n in samples.line_numbers]
         return cls._fit(samples.t_s, samples.q_rad, labels, name=name or Path(path).stem, v_max_rad_s=v_max_rad_s,
                         a_max_rad_s2=a_max_rad_s2, max_gap_s=max_gap_s, source=samples.source, unit=samples.unit,
-                        degree=degree)
+                        degree=degree, limits_unit=limits_unit)
 
     @classmethod
-    def _fit(cls, t, q, labels, *, name, v_max_rad_s, a_max_rad_s2, max_gap_s, source, unit, degree) -> "SplineReference":
-        """Validate, fit, and check the limits of the fitted spline."""
+    def _fit(cls, t, q, labels, *, name, v_max_rad_s, a_max_rad_s2, max_gap_s, source, unit, degree,
+             limits_unit=None) -> "SplineReference":
+        """Validate, fit, and check the limits of the fitted spline (messages in ``limits_unit`` or ``unit``)."""
         if degree not in (5, 7):
             raise ConfigError("degree", degree, "5 (quintic) or 7", source)
         _validate_samples(t, q, labels, max_gap_s, source, _UNIT_SCALE[unit], unit)
@@ -678,7 +683,7 @@ class SplineReference:
         ref = cls(name=name, duration_s=float(t[-1]), spline=spline, t_samples_s=t_ro, q_samples_rad=q_ro,
                   source=source, unit=unit)
         if v_max_rad_s is not None or a_max_rad_s2 is not None:
-            check_limits(ref, _fine_grid(t), v_max_rad_s, a_max_rad_s2, unit=unit, source=source)
+            check_limits(ref, _fine_grid(t), v_max_rad_s, a_max_rad_s2, unit=limits_unit or unit, source=source)
         return ref
 
     def evaluate(self, t: np.ndarray) -> np.ndarray:

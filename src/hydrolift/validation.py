@@ -40,6 +40,8 @@ __all__ = [
     "RunValidation",
     "GEOMETRY_GRID_POINTS",
     "STROKE_TOLERANCE",
+    "MAX_SAMPLES",
+    "BYTES_PER_SAMPLE",
 ]
 
 #: Angles at which :func:`check_geometry` evaluates the cylinder over its range (ends included).
@@ -50,6 +52,15 @@ GEOMETRY_GRID_POINTS = 721
 #: through CSV samples that start at rest at 0 deg undershoots by about that much; the model has no
 #: end stop and stays well defined (V1 = V01 + A1 x_p > 0) for such a dip.
 STROKE_TOLERANCE = 1e-6
+
+#: Most samples (duration / Ts) of one run. A run holds its whole trajectory in memory (logged
+#: state, estimates and the columns written to timeseries.csv): 1e7 samples, 5000 s at the
+#: paper's Ts = 0.5 ms, take about 5 GB, and their timeseries.csv about 4.4 GB.
+MAX_SAMPLES = 10_000_000
+
+#: Bytes held in memory per sample of a run (trajectory 257, output columns 208, reference 32;
+#: measured on a Case 1 ADRAC run), for the message of the sample cap.
+BYTES_PER_SAMPLE = 500
 
 # (field, order, input row, equation) of the two observers, as in ADRAC.init.
 _OBSERVERS = (("omega_o1", 3, 1, "24"), ("omega_o2", 2, 0, "25"))
@@ -158,9 +169,12 @@ def check_geometry(plant: PlantParams, q_min_rad: float, q_max_rad: float, sourc
                                                    f"(V1 = {g.V1[i]:.4g} m^3 there)", source)
     i = int(np.argmin(g.V2))
     if not g.V2[i] > 0:
+        reach = cylinder_reach(plant)  # so that the message also says how far this V02 lets the arm go
+        reach = "no angle" if reach is None else f"only {_deg(reach[0])} to {_deg(reach[1])}"
         raise ConfigError("V02", float(plant.V02), f"a dead volume above A2 x_p = {float(plant.A2) * g.xp[i]:.6g} m^3 at "
                                                    f"q = {_deg(q[i])} (the longest stroke over {rng}), so that "
-                                                   f"V2 = V02 - A2 x_p > 0 (V2 = {g.V2[i]:.4g} m^3 there)", source)
+                                                   f"V2 = V02 - A2 x_p > 0 (V2 = {g.V2[i]:.4g} m^3 there; with this V02 "
+                                                   f"the cylinder reaches {reach})", source)
 
 
 def _reference_angles(ref: Any, times_s: Any = None, source: str | None = None):
@@ -194,6 +208,14 @@ def _reference_angles(ref: Any, times_s: Any = None, source: str | None = None):
         return f"reference angle ({', '.join(where)})" if where else f"reference angle [{i}]"
 
     return q, label, source
+
+
+def _within_geometric_reach(plant: PlantParams, q: np.ndarray) -> bool:
+    """Whether every angle of ``q`` is finite with L > 0, 0 < q + q0 < pi and x_p >= 0 (V1, V2 aside)."""
+    if not np.all(np.isfinite(q)):
+        return False
+    g = _geometry(plant, q)
+    return bool(np.all((g.L > 0) & (g.phi > 0) & (g.phi < math.pi) & (g.xp >= -STROKE_TOLERANCE * float(plant.L2))))
 
 
 def check_reference_reach(plant: PlantParams, reference_samples_or_angles: Any, source: str | None = None, *,
@@ -309,11 +331,28 @@ def check_observer_discretisation(gains: Any, Ts: float, source: str | None = No
 
 
 def check_settings(Ts: float, substeps: int, duration: float, source: str | None = None) -> SimulationSettings:
-    """The :class:`~hydrolift.params.SimulationSettings` of a run (Ts > 0, substeps >= 1, duration >= Ts)."""
+    """The :class:`~hydrolift.params.SimulationSettings` of a run.
+
+    Ts > 0, substeps a whole number >= 1, duration >= Ts, and at most :data:`MAX_SAMPLES`
+    samples (a longer run would not fit its trajectory in memory).
+
+    Raises
+    ------
+    ConfigError
+        Naming the field (Ts, substeps or duration) and ``source``.
+    """
     try:
-        return SimulationSettings(Ts=Ts, substeps=substeps, duration=duration)
+        settings = SimulationSettings(Ts=Ts, substeps=substeps, duration=duration)
     except ConfigError as err:
         raise (err.with_source(source) if source else err) from None
+    n = settings.n_samples
+    if n > MAX_SAMPLES:
+        gb = BYTES_PER_SAMPLE / 1e9
+        raise ConfigError("duration", duration, f"at most {MAX_SAMPLES:.0e} samples, i.e. a duration <= "
+                                                f"{MAX_SAMPLES * settings.Ts:g} s at Ts = {settings.Ts:g} s (the run holds its "
+                                                f"trajectory in memory, about {gb * MAX_SAMPLES:.0f} GB at that cap; "
+                                                f"{n:.3g} samples would need about {gb * n:.3g} GB)", source)
+    return settings
 
 
 class RunValidation(NamedTuple):
@@ -334,10 +373,14 @@ def validate_run(plant_set: Any, gains: Any, Ts: float, substeps: int, duration:
 
     In order:
 
-    1. the settings: Ts > 0, substeps a whole number >= 1, duration > 0 and >= Ts
-       (:func:`check_settings`);
-    2. the reference's reach, angle by angle (:func:`check_reference_reach`);
-    3. the geometry over the reference's angle range [min, max] (:func:`check_geometry`);
+    1. the settings: Ts > 0, substeps a whole number >= 1, duration > 0 and >= Ts, at most
+       :data:`MAX_SAMPLES` samples (:func:`check_settings`);
+    2. the geometry over the reference's angle range [min, max] (:func:`check_geometry`), first
+       if every reference angle is within the cylinder's geometric reach (L > 0, 0 < q + q0 < pi,
+       x_p >= 0): a chamber volume V1 or V2 <= 0 there is then the plant's (V01, V02), named
+       with the plant's source;
+    3. the reference's reach, angle by angle (:func:`check_reference_reach`): an angle outside
+       the geometric reach is the reference's;
     4. the supply pressure over that range (:func:`hydrolift.plant.check_feasibility`);
     5. the observers at Ts (:func:`check_observer_discretisation`).
 
@@ -369,6 +412,9 @@ def validate_run(plant_set: Any, gains: Any, Ts: float, substeps: int, duration:
     settings = check_settings(Ts, substeps, duration, settings_source or "run settings")
     q, _, ref_source = _reference_angles(reference_angles, reference_times_s, reference_source)
     ref_source = ref_source or "reference"
+    if _within_geometric_reach(plant, q):
+        # the arm could follow these angles with large enough dead volumes: an empty chamber is the plant's
+        check_geometry(plant, float(np.min(q)), float(np.max(q)), plant_source)
     check_reference_reach(plant, reference_angles, ref_source, times_s=reference_times_s)
     q_min, q_max = float(np.min(q)), float(np.max(q))
     check_geometry(plant, q_min, q_max, plant_source)
