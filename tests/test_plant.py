@@ -292,3 +292,22 @@ def test_feasibility_accepts_paper_and_threshold_is_sharp(paper):
     assert check_feasibility(paper.plant.replace(Ps=need * 1.001), 0.0, 45.0 * DEG).feasible
     with pytest.raises(ConfigError):
         check_feasibility(paper.plant.replace(Ps=need * 0.999), 0.0, 45.0 * DEG)
+
+
+def test_polynomial_sine_cosine_and_arctangent_have_the_analytic_derivatives():
+    """The JVPs of plant._sincos and plant._atan (custom rules) are cos, -sin and 1/(1 + x^2) of
+    NumPy's libm to 2 ulp over angles up to 1e3 rad and arguments up to 1e4 (the friction shape
+    takes 900 qdot)."""
+    import jax
+    import jax.numpy as jnp
+
+    from hydrolift.plant import _atan, _sincos
+
+    x = np.concatenate([np.linspace(-7.0, 7.0, 2001), np.linspace(-1e3, 1e3, 2001)])
+    ds = np.asarray(jax.vmap(jax.grad(lambda v: _sincos(v)[0]))(jnp.asarray(x)))
+    dc = np.asarray(jax.vmap(jax.grad(lambda v: _sincos(v, jnp.ones(()))[1]))(jnp.asarray(x)))
+    np.testing.assert_allclose(ds, np.cos(x), rtol=0, atol=2 * np.finfo(float).eps)
+    np.testing.assert_allclose(dc, -np.sin(x), rtol=0, atol=2 * np.finfo(float).eps)
+    y = np.linspace(-1e4, 1e4, 4001)
+    da = np.asarray(jax.vmap(jax.grad(_atan))(jnp.asarray(y)))
+    np.testing.assert_allclose(da, 1.0 / (1.0 + y * y), rtol=4 * np.finfo(float).eps, atol=0)

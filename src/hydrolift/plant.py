@@ -15,6 +15,7 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -222,7 +223,19 @@ def _sincos(x, one=None):
     ``one``: a traced 1.0; the results are then divided by it (exactly: x / 1 = x). XLA's CPU
     fusion copies cheap producers into every consumer but does not copy a division, so the
     polynomials are evaluated once per call instead of once per use of sin and cos.
+    Differentiable: d sin = cos dx, d cos = -sin dx (:func:`_sincos_kernel`).
     """
+    sin, cos = _sincos_kernel(x)
+    if one is not None:
+        sin, cos = sin / one, cos / one
+    return sin, cos
+
+
+@jax.custom_jvp
+def _sincos_kernel(x):
+    """The arithmetic of :func:`_sincos`. Its JVP is the analytic one (cos, -sin), not the
+    derivative of the polynomials and the range reduction, which would cost as many operations
+    again in every ``jax.jvp`` / ``jax.linearize`` (the ADRAC step differentiates alpha2)."""
     fn = jnp.round(x * _INVPIO2)
     r = x - fn * _PIO2_1
     t = r
@@ -246,9 +259,14 @@ def _sincos(x, one=None):
     c = ww + (((1.0 - ww) - hz) + (z * rc - y0 * y1))
     sin = jnp.where(quadrant == 0, s, jnp.where(quadrant == 1, c, jnp.where(quadrant == 2, -s, -c)))
     cos = jnp.where(quadrant == 0, c, jnp.where(quadrant == 1, -s, jnp.where(quadrant == 2, -c, s)))
-    if one is not None:
-        sin, cos = sin / one, cos / one
     return sin, cos
+
+
+@_sincos_kernel.defjvp
+def _sincos_kernel_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    sin, cos = _sincos_kernel(x)
+    return (sin, cos), (cos * dx, -sin * dx)
 
 
 _AP = (-8.750608600031904122785e-1, -1.615753718733365076637e1, -7.500855792314704667340e1,
@@ -259,8 +277,11 @@ _T3P8 = 2.41421356237309504880  # tan(3 pi/8)
 _MOREBITS = 6.123233995736765886130e-17
 
 
+@jax.custom_jvp
 def _atan(x):
-    """``arctan x`` to 1 ulp in f64 arithmetic (Cephes' atan: reduction to |x| <= 0.66, rational P/Q)."""
+    """``arctan x`` to 1 ulp in f64 arithmetic (Cephes' atan: reduction to |x| <= 0.66, rational P/Q).
+
+    Its JVP is the analytic ``dx / (1 + x^2)`` (see :func:`_sincos_kernel`)."""
     ax = jnp.abs(x)
     big = ax > _T3P8
     mid = (~big) & (ax > 0.66)
@@ -271,6 +292,12 @@ def _atan(x):
     q = ((((z + _AQ[0]) * z + _AQ[1]) * z + _AQ[2]) * z + _AQ[3]) * z + _AQ[4]
     y = y0 + ((xr * (z * p / q) + xr) + jnp.where(big, _MOREBITS, jnp.where(mid, 0.5 * _MOREBITS, 0.0)))
     return jnp.copysign(y, x)
+
+
+@_atan.defjvp
+def _atan_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    return _atan(x), dx / (1.0 + x * x)
 
 
 def _root(dp, pt2):

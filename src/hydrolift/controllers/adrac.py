@@ -161,20 +161,25 @@ class ADRAC:
         in the arithmetic of the simulation loop: sine, cosine and arctangent as polynomials
         (:func:`hydrolift.plant._sincos`, ``_atan``: 1 ulp of libm), g1 by the addition formula.
         """
+        return self._alpha2_scalars(ref[0], ref[1], ref[2], x1, x2, theta_hat[0], theta_hat[1], theta_hat[2], xe1_hat)
+
+    def _alpha2_scalars(self, x1d, dx1d, ddx1d, x1, x2, th1, th2, th3, xe1_hat):
+        """:meth:`alpha2` on scalars (alpha2 depends on theta_hat_1..3 only), the function the
+        step linearises: scalar tangents keep the derivative in scalar arithmetic."""
         g, p = self.gains, self.model
-        x1d, dx1d, ddx1d = ref[0], ref[1], ref[2]
         z1 = x1 - x1d
         alpha1 = dx1d - g.k1 * z1
         dalpha1 = ddx1d - g.k1 * (x2 - dx1d)
         z2 = x2 - alpha1
-        sq, cq = _sincos(x1 + p.q0)
+        # p.A1 / p.A1: a traced 1.0 (see hydrolift.plant._sincos), the same expression as in step
+        sq, cq = _sincos(x1 + p.q0, p.A1 / p.A1)
         L = jnp.sqrt(p.L1**2 + p.L3**2 - 2.0 * p.L1 * p.L3 * cq)  # eq. (2)
         lever = p.L1 * p.L3 * sq / L  # eq. (3)
         s0, c0 = _sincos(p.beta0 - p.q0)
         g1 = p.g * p.L4 * (cq * c0 - sq * s0)  # eq. (10): g L4 cos(x1 + beta0)
         sf = 2.0 / jnp.pi * _atan(p.Sf_slope * x2)
         # theta_hat^T phi2 with phi2 = [-g1, -x2, -S_f, 0, 0, 0]
-        theta_phi2 = theta_hat[0] * -g1 + theta_hat[1] * -x2 + theta_hat[2] * -sf
+        theta_phi2 = th1 * -g1 + th2 * -x2 + th3 * -sf
         return (-theta_phi2 + dalpha1 - xe1_hat - g.k2 * z2) / lever
 
     def tau(self, u, z2, z3, dalpha2_dx2, x1, x2, x3, eso1, eso2):
@@ -236,7 +241,7 @@ class ADRAC:
 
         # ---- the model geometry at x1 and the friction shape at x2, once ----------------------
         # the same expressions as in alpha2, so that XLA computes them once for both
-        sq, cq = _sincos(x1 + p.q0)  # sin, cos in arithmetic (see hydrolift.plant._sincos)
+        sq, cq = _sincos(x1 + p.q0, p.A1 / p.A1)  # sin, cos in arithmetic (see hydrolift.plant._sincos)
         L = jnp.sqrt(p.L1**2 + p.L3**2 - 2.0 * p.L1 * p.L3 * cq)  # eq. (2)
         lever = p.L1 * p.L3 * sq / L  # eq. (3), dx_p/dx1
         xp = L - p.L2
@@ -252,10 +257,9 @@ class ADRAC:
         z1 = x1 - x1d
         alpha1 = dx1d - g.k1 * z1
         z2 = x2 - alpha1
-        ref3 = jnp.stack([x1d, dx1d, ddx1d])
-        alpha2, alpha2_lin = jax.linearize(self.alpha2, ref3, x1, x2, theta_hat, xe1_hat)
+        alpha2, alpha2_lin = jax.linearize(self._alpha2_scalars, x1d, dx1d, ddx1d, x1, x2, th[0], th[1], th[2], xe1_hat)
         zero = jnp.zeros_like(x1)
-        dalpha2_dx2 = alpha2_lin(jnp.zeros(3), zero, zero + 1.0, jnp.zeros(6), zero)
+        dalpha2_dx2 = alpha2_lin(zero, zero, zero, zero, zero + 1.0, zero, zero, zero, zero)
         z3 = x3 - alpha2
 
         # ---- tau_1..3 of (42): phi3_1..3 = 0, so they do not depend on u (D9) ----------------
@@ -275,8 +279,7 @@ class ADRAC:
         model2 = lever * x3 + theta_phi2  # f2 of ESO (24): dx_p/dx1 x3 + theta_hat^T phi2
         x2dot_est = model2 + xe1_hat
         xe1_rate = g.omega_o1**3 * (x1 - eso1[0])  # eq. (24), third line
-        theta_rate = jnp.stack(rate_lo + [zero, zero, zero])
-        alpha2dot_c = alpha2_lin(jnp.stack([dx1d, ddx1d, dddx1d]), x2, x2dot_est, theta_rate, xe1_rate)
+        alpha2dot_c = alpha2_lin(dx1d, ddx1d, dddx1d, x2, x2dot_est, rate_lo[0], rate_lo[1], rate_lo[2], xe1_rate)
 
         # ---- control law (40); the sign of the numerator gives s(x_v) (D8) -------------------
         g3v = _g3_from_volumes(lever, V1, V2, x2, p)
