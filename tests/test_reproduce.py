@@ -347,3 +347,15 @@ def test_case1_verdicts_on_the_shipped_configuration_are_the_documented_ones():
     m = metrics["case1"]["adrac"]
     assert m["max_abs_error_deg"] == pytest.approx(0.003114, rel=1e-3)
     assert m["rms_error_deg"] == pytest.approx(0.0002282, rel=1e-3)
+
+
+def test_a_run_too_long_for_memory_is_refused_when_specified():
+    """RunSpec (the Python API behind `hydrolift simulate`) refuses a duration above the sample
+    cap with ConfigError naming the duration, before a reference table of that length exists."""
+    from hydrolift.validation import MAX_SAMPLES
+
+    ps, gains = hydrolift.load_plant_set("paper"), hydrolift.load_gains("adrac_paper")
+    with pytest.raises(ConfigError) as err:
+        RunSpec("case1", "adrac", ps, gains, case1_reference(), 1e9)
+    assert err.value.field == "duration" and f"at most {MAX_SAMPLES:.0e} samples" in str(err.value)
+    RunSpec("case1", "adrac", ps, gains, case1_reference(), MAX_SAMPLES * 5e-4)  # the cap itself is allowed

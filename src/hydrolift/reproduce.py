@@ -43,7 +43,7 @@ from .plant import equilibrium_state
 from .reduced import phi2, phi3, theta_true, x3_from_pressures
 from .reference import Reference, Sinusoid, SmoothMove, SplineReference, case1_reference, case2_reference
 from .simulate import Limits, simulate, simulate_batch
-from .validation import validate_run
+from .validation import check_settings, validate_run
 
 __all__ = [
     "CASES",
@@ -257,6 +257,8 @@ class RunSpec:
         if self.controller not in CONTROLLERS:
             raise ConfigError("controller", self.controller, "one of " + ", ".join(repr(c) for c in CONTROLLER_NAMES))
         SimulationSettings(Ts=float(self.Ts), substeps=self.substeps, duration=float(self.duration_s))  # validates
+        # and the sample cap, before any reference table of that length is built
+        check_settings(float(self.Ts), self.substeps, float(self.duration_s))
 
     @property
     def n_samples(self) -> int:
