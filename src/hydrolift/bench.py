@@ -112,11 +112,7 @@ def run_benchmark(batch_sizes: Sequence[int] = (1, 16, 256), repeats: int = 5, d
     t0 = time.perf_counter()
     single()
     compile_s = time.perf_counter() - t0
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        single()
-        times.append(time.perf_counter() - t0)
+    times = _timed(single, repeats)
     single_run_s = float(np.median(times))
 
     batch_run_s, batch_rt = [], []
@@ -127,12 +123,7 @@ def run_benchmark(batch_sizes: Sequence[int] = (1, 16, 256), repeats: int = 5, d
             return run_batch(ctrl, plants, reference, ps.valve, ps.disturbance, Ts=Ts, substeps=substeps)
 
         batch()  # compiles
-        bt = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            batch()
-            bt.append(time.perf_counter() - t0)
-        med = float(np.median(bt))
+        med = float(np.median(_timed(batch, repeats)))
         batch_run_s.append(med)
         batch_rt.append(int(b) * n * Ts / med)
 
@@ -151,12 +142,7 @@ def run_benchmark(batch_sizes: Sequence[int] = (1, 16, 256), repeats: int = 5, d
     trio_s = {}
     for name, fn in (("batch", trio_batch), ("singles", trio_singles)):
         fn()  # compiles (the singles share the single run's compilation)
-        tt = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            fn()
-            tt.append(time.perf_counter() - t0)
-        trio_s[name] = float(np.median(tt))
+        trio_s[name] = float(np.median(_timed(fn, repeats)))
 
     return {
         "samples": n,
@@ -176,6 +162,16 @@ def run_benchmark(batch_sizes: Sequence[int] = (1, 16, 256), repeats: int = 5, d
         "load_average_start": load_start,
         "load_average_end": os.getloadavg()[0],
     }
+
+
+def _timed(fn, repeats: int) -> list[float]:
+    """Wall times (s) of ``repeats`` calls of ``fn``, which must block until its result is ready."""
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return times
 
 
 def _default_substeps() -> int:

@@ -614,10 +614,13 @@ _run_tuned = jax.jit(_run_impl, static_argnames=("substeps", "log_every"), compi
 _run_nested = jax.jit(_run_impl, static_argnames=("substeps", "log_every"))
 
 
+def _top_level(args) -> bool:
+    """True unless an argument is traced (a call inside a user's jit, grad or vmap)."""
+    return not any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(args))
+
+
 def _run(*args, **kwargs):
-    top_level = not any(
-        isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(args))
-    return (_run_tuned if top_level else _run_nested)(*args, **kwargs)
+    return (_run_tuned if _top_level(args) else _run_nested)(*args, **kwargs)
 
 
 _run._cache_size = lambda: _run_tuned._cache_size() + _run_nested._cache_size()  # compilations so far
@@ -803,7 +806,6 @@ def simulate_batch(
             if in_axes[6] == 0 and x0.ndim == 1:
                 x0 = x0[None]
     args = (controllers, plants, ref, valves, disturbances, limits, jnp.asarray(x0), jnp.asarray(Ts, dtype=float))
-    top_level = not any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(args))
-    fn = _batch_run_function(tuple(None if a is None else int(a) for a in in_axes), substeps, log_every, top_level)
+    fn = _batch_run_function(tuple(None if a is None else int(a) for a in in_axes), substeps, log_every, _top_level(args))
     tr = fn(*args)
     return dataclasses.replace(tr, Ts=float(Ts))

@@ -163,6 +163,21 @@ class ADRAC:
         """
         return self._alpha2_scalars(ref[0], ref[1], ref[2], x1, x2, theta_hat[0], theta_hat[1], theta_hat[2], xe1_hat)
 
+    def _model_terms(self, x1, x2):
+        """``(L, dx_p/dx1, g1, S_f)`` of the model at x1, x2: eqs. (2), (3), (10) and S_f(x2).
+
+        sin and cos in arithmetic (:func:`hydrolift.plant._sincos`, with ``p.A1 / p.A1`` as its
+        traced 1.0); cos(x1 + beta0) by the addition formula (beta0 - q0 is a constant of the run).
+        """
+        p = self.model
+        sq, cq = _sincos(x1 + p.q0, p.A1 / p.A1)
+        L = jnp.sqrt(p.L1**2 + p.L3**2 - 2.0 * p.L1 * p.L3 * cq)  # eq. (2)
+        lever = p.L1 * p.L3 * sq / L  # eq. (3)
+        s0, c0 = _sincos(p.beta0 - p.q0)
+        g1 = p.g * p.L4 * (cq * c0 - sq * s0)  # eq. (10): g L4 cos(x1 + beta0)
+        sf = 2.0 / jnp.pi * _atan(p.Sf_slope * x2)
+        return L, lever, g1, sf
+
     def _alpha2_scalars(self, x1d, dx1d, ddx1d, x1, x2, th1, th2, th3, xe1_hat):
         """:meth:`alpha2` on scalars (alpha2 depends on theta_hat_1..3 only), the function the
         step linearises: scalar tangents keep the derivative in scalar arithmetic."""
@@ -171,13 +186,7 @@ class ADRAC:
         alpha1 = dx1d - g.k1 * z1
         dalpha1 = ddx1d - g.k1 * (x2 - dx1d)
         z2 = x2 - alpha1
-        # p.A1 / p.A1: a traced 1.0 (see hydrolift.plant._sincos), the same expression as in step
-        sq, cq = _sincos(x1 + p.q0, p.A1 / p.A1)
-        L = jnp.sqrt(p.L1**2 + p.L3**2 - 2.0 * p.L1 * p.L3 * cq)  # eq. (2)
-        lever = p.L1 * p.L3 * sq / L  # eq. (3)
-        s0, c0 = _sincos(p.beta0 - p.q0)
-        g1 = p.g * p.L4 * (cq * c0 - sq * s0)  # eq. (10): g L4 cos(x1 + beta0)
-        sf = 2.0 / jnp.pi * _atan(p.Sf_slope * x2)
+        _, lever, g1, sf = self._model_terms(x1, x2)
         # theta_hat^T phi2 with phi2 = [-g1, -x2, -S_f, 0, 0, 0]
         theta_phi2 = th1 * -g1 + th2 * -x2 + th3 * -sf
         return (-theta_phi2 + dalpha1 - xe1_hat - g.k2 * z2) / lever
@@ -239,17 +248,11 @@ class ADRAC:
         xe1_hat, xe2_hat = eso1[2], eso2[1]
         x1d, dx1d, ddx1d, dddx1d = reference[0], reference[1], reference[2], reference[3]
 
-        # ---- the model geometry at x1 and the friction shape at x2, once ----------------------
-        # the same expressions as in alpha2, so that XLA computes them once for both
-        sq, cq = _sincos(x1 + p.q0, p.A1 / p.A1)  # sin, cos in arithmetic (see hydrolift.plant._sincos)
-        L = jnp.sqrt(p.L1**2 + p.L3**2 - 2.0 * p.L1 * p.L3 * cq)  # eq. (2)
-        lever = p.L1 * p.L3 * sq / L  # eq. (3), dx_p/dx1
+        # ---- the model geometry at x1 and the friction shape at x2 ----------------------------
+        # the same function as in alpha2, so that XLA computes it once for both
+        L, lever, g1, sf = self._model_terms(x1, x2)
         xp = L - p.L2
         V1, V2 = p.V01 + p.A1 * xp, p.V02 - p.A2 * xp
-        # cos and sin of x1 + beta0 by the addition formula (beta0 - q0 is a constant of the run)
-        s0, c0 = _sincos(p.beta0 - p.q0)
-        g1 = p.g * p.L4 * (cq * c0 - sq * s0)  # eq. (10)
-        sf = 2.0 / jnp.pi * _atan(p.Sf_slope * x2)  # S_f(x2)
         # theta_hat^T phi2 with phi2 = [-g1, -x2, -S_f, 0, 0, 0]
         theta_phi2 = th[0] * -g1 + th[1] * -x2 + th[2] * -sf
 
