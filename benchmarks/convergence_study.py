@@ -43,9 +43,10 @@ import jax
 import jax.numpy as jnp
 
 import hydrolift
+from hydrolift.substeps import rk4_sample_auto
 from hydrolift.plant import PlantArgs, equilibrium_state, stroke_gradient
 from hydrolift.simulate import Limits, rk4_sample
-from hydrolift.reference import case1_reference
+from hydrolift.reference import case1_reference, case2_reference
 from hydrolift.valve import dead_zone
 
 TS = 5.0e-4
@@ -240,8 +241,9 @@ def stability_table(q_start=0.0, x_vs=(5.0, 10.0, 15.0, 20.0, 30.0, 40.0), ns=(1
         f"lambda = beta_e k_t |x_v| / (V1 sqrt(p_t)) = {lam_per_volt:.0f} |x_v| 1/s predicts the largest "
         + ", ".join(f"|x_v| = {2.785 * n / (TS * lam_per_volt):.0f} V for n = {n}" for n in ns) + ".",
         "",
-        "| x_v (V) | " + " | ".join(f"n = {n}" for n in ns) + f" | max (P1 - Ps), n = {n_ref} (Pa) |",
-        "|---|" + "---|" * len(ns) + "---|",
+        "| x_v (V) | " + " | ".join(f"n = {n}" for n in ns) + " | auto | auto: mean n (max) "
+        + f"| max (P1 - Ps), n = {n_ref} (Pa) |",
+        "|---|" + "---|" * len(ns) + "---|---|---|",
     ]
     for xv in x_vs:
         sc = crossing_scenario(1.0e5, q_start=q_start, u_volts=xv + 1.0)
@@ -250,8 +252,30 @@ def stability_table(q_start=0.0, x_vs=(5.0, 10.0, 15.0, 20.0, 30.0, 40.0), ns=(1
         for n in ns:
             x = rk4_rows(sc.plant, sc.disturbance, sc.x_v, sc.x0, n)
             cells.append(fmt(float(np.abs(x[:, 2] - ref[:, 2]).max())) if np.all(np.isfinite(x)) else "NaN")
+        xa = np.asarray(simulate_scenario(sc, "auto").x)
+        cells.append(fmt(float(np.abs(xa[:, 2] - ref[:, 2]).max())) if np.all(np.isfinite(xa)) else "NaN")
+        counts = auto_counts(sc.plant, sc.disturbance, xa[:-1], sc.x_v[:-1])
+        cells.append(f"{counts.mean():.2f} ({counts.max()})")
         lines.append(f"| {xv:g} | " + " | ".join(cells) + f" | {fmt(float((ref[:, 2] - sc.plant.Ps).max()))} |")
     return lines
+
+
+_auto_rows = jax.jit(jax.vmap(lambda x, t, xv, plant, dist: rk4_sample_auto(x, t, TS, PlantArgs(xv, plant, dist)),
+                              in_axes=(0, 0, 0, None, None)))
+
+
+def auto_counts(plant, disturbance, x, x_v):
+    """The adaptive step count of each sample from the rows ``x`` (k = 0..) and held openings."""
+    t = jnp.arange(x.shape[0]) * TS
+    return np.asarray(_auto_rows(jnp.asarray(x), t, jnp.asarray(x_v), plant, disturbance)[1])
+
+
+def auto_defect(plant, disturbance, x, x_v):
+    """Max one-sample defect (q in rad, P1 in Pa) of the adaptive count along the rows ``x``."""
+    t = jnp.arange(x.shape[0] - 1) * TS
+    xn = np.asarray(_auto_rows(jnp.asarray(x[:-1]), t, jnp.asarray(x_v[:-1]), plant, disturbance)[0])
+    d = np.abs(xn - np.asarray(x[1:]))
+    return d[:, 0].max(), d[:, 2].max()
 
 
 def simulate_scenario(sc: Scenario, substeps: int, limits=None):
@@ -369,7 +393,7 @@ def closed_loop_table(duration=40.0, ns=(1, 2, 4, 8), n_ref=32):
                                           Ts=TS, substeps=n, x0=x0)
 
     runs = {}
-    for n in (*ns, n_ref):
+    for n in (*ns, "auto", n_ref):
         runs[n] = _timed(run(n), repeats=1 if n == n_ref else 2)
         print(f"  closed loop n = {n}: run {runs[n][2]:.2f} s, compile {runs[n][1]:.1f} s", flush=True)
     ref_tr = runs[n_ref][0]
@@ -411,9 +435,12 @@ def closed_loop_table(duration=40.0, ns=(1, 2, 4, 8), n_ref=32):
     ]
     t4 = runs[4][2] if 4 in runs else float("nan")
     out = {}
-    for n in (*ns, n_ref):
+    for n in (*ns, "auto", n_ref):
         m = metrics(runs[n][0]) if n != n_ref else None
-        dq_def, dP_def = defect(n) if n != n_ref else (float("nan"), float("nan"))
+        if n == "auto":
+            dq_def, dP_def = auto_defect(ps.plant, ps.disturbance, np.asarray(ref_tr.x), np.asarray(ref_tr.x_v))
+        else:
+            dq_def, dP_def = defect(n) if n != n_ref else (float("nan"), float("nan"))
         out[n] = (m, dq_def, dP_def, runs[n][2])
         if m is None:
             lines.append(f"| {n} (reference) | - | - | - | - | - | - | - | {runs[n][2]:.2f} | {runs[n][1]:.1f} | {runs[n][2]/t4:.2f} |")
@@ -434,6 +461,51 @@ def closed_loop_table(duration=40.0, ns=(1, 2, 4, 8), n_ref=32):
         f"theta_hat_6 sits on one of its bounds at {100*at_bound:.0f} % of the samples; flags: {ref_tr.flags() or 'none'}.",
     ]
     return lines, out
+
+
+def shipped_runs_table(duration=40.0, n_ref=32):
+    """Every shipped closed-loop run (Cases 1, 2 x the paper's and the baseline controllers, paper
+    set, 40 s) with the adaptive count against RK4 with ``n_ref`` substeps."""
+    ps = hydrolift.load_plant_set("paper")
+    N = int(round(duration / TS))
+    lines = [
+        f"Each run with `substeps=\"auto\"` against the same run with n = {n_ref}: the differences of the "
+        "tracking-error figures (deg), the largest instantaneous |P1 - P1_32| (the round-off floor of about "
+        "1e5 Pa of the closed loop, above), the one-sample P1 defect along the n = 32 trajectory, the step "
+        "counts the adaptive rule chose (mean, max) and the run time against n = 4.",
+        "",
+        "| case | controller | status (auto / 32) | diff. max abs(z1) (deg) | diff. RMS z1 (deg) | max abs(P1 - P1_32) (Pa) "
+        "| one-sample defect P1 (Pa) | steps per sample: mean (max) | run auto / n = 4 |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for case, evaluate in (("1", case1_reference), ("2", case2_reference)):
+        reference = evaluate().evaluate(np.arange(N) * TS)
+        for name in ("adrac", "adrc", "ac", "pid", "arc", "ladrc"):
+            entry = hydrolift.get_controller(name)
+            ctrl = entry.factory(entry.load_gains(), ps.plant, TS)
+            trs, times = {}, {}
+            for n in ("auto", 4, n_ref):
+                fn = (lambda n=n: hydrolift.simulate(ctrl, ps.plant, reference, valve=ps.valve, disturbance=ps.disturbance,
+                                                     Ts=TS, substeps=n))
+                trs[n], _, times[n] = _timed(fn, repeats=1 if n == n_ref else 2)
+
+            def figs(tr):
+                ok = np.asarray(tr.valid_rows())
+                e = np.rad2deg(np.asarray(tr.error))[ok]
+                return np.abs(e).max(), np.sqrt(np.mean(e * e))
+
+            a, r = trs["auto"], trs[n_ref]
+            (ma, ra), (mr, rr) = figs(a), figs(r)
+            ok = np.asarray(a.valid_rows()) & np.asarray(r.valid_rows())
+            dP = np.abs(np.asarray(a.x)[ok, 2] - np.asarray(r.x)[ok, 2]).max()
+            rows_ok = int(np.argmin(np.asarray(r.valid_rows()))) if not np.asarray(r.valid_rows()).all() else N
+            _, dP_def = auto_defect(ps.plant, ps.disturbance, np.asarray(r.x)[:rows_ok], np.asarray(r.x_v)[:rows_ok])
+            counts = auto_counts(ps.plant, ps.disturbance, np.asarray(r.x)[:rows_ok], np.asarray(r.x_v)[:rows_ok])
+            status = lambda tr: "fault" if tr.faulted else "ok"  # noqa: E731
+            lines.append(f"| {case} | {entry.label} | {status(a)} / {status(r)} | {fmt(abs(ma - mr))} | {fmt(abs(ra - rr))} | "
+                         f"{fmt(dP)} | {fmt(dP_def)} | {counts.mean():.3f} ({counts.max()}) | {times['auto'] / times[4]:.2f} |")
+            print(f"  shipped run case {case} {name}: done", flush=True)
+    return lines
 
 
 def main(argv=None):
@@ -469,7 +541,9 @@ def main(argv=None):
     duration = 10.0 if args.quick else 40.0
     print(f"closed loop, {duration:g} s", flush=True)
     lines, _ = closed_loop_table(duration)
-    out += ["### Closed loop: ADRAC, case 1", ""] + lines + ["", f"_Total study time {time.perf_counter() - t_start:.0f} s._", "", END]
+    out += ["### Closed loop: ADRAC, case 1", ""] + lines + [""]
+    print("every shipped run, adaptive count", flush=True)
+    out += ["### Adaptive substeps on every shipped closed-loop run", ""] + shipped_runs_table(duration) + ["", f"_Total study time {time.perf_counter() - t_start:.0f} s._", "", END]
 
     text = "\n".join(out)
     print(text)

@@ -80,7 +80,8 @@ def _study(case: str):
 
     ps, gains = hl.load_plant_set("paper"), hl.load_gains("adrac_paper")
     ref = case_reference(case)
-    specs = [RunSpec(case, c, ps, gains, ref, ref.duration_s, PAPER_TS_S) for c in CONTROLLER_NAMES]
+    # the reproduction's fixed step count (hydrolift.studies.paper.reproduce), not the adaptive default
+    specs = [RunSpec(case, c, ps, gains, ref, ref.duration_s, PAPER_TS_S, hl.defaults.FIXED_SUBSTEPS) for c in CONTROLLER_NAMES]
     return {r.spec.controller: r for r in simulate_case(specs)}
 
 

@@ -143,10 +143,12 @@ def test_three_controllers_in_one_call_equal_three_single_runs():
         expected.pop("theta_final")
         rtol = 1e-12 if i == 1 else 1e-9
         assert_metrics_close({k: res.metrics[k][i] for k in res.metrics}, expected, rtol=rtol)
-        # theta_final: measured equal to 3.5e-14 (ADRAC) over these 2 s; the amplification of
-        # round-off the docstring names shows over longer runs, not within 4000 samples
+        # theta_final: measured equal to 3.5e-14 (ADRAC) over these 2 s at a fixed count and 1.1e-12
+        # with the adaptive one (a round-off difference between the batched and the single
+        # compilation can change one sample's step count: docs/convergence-study.md); the
+        # amplification of round-off the docstring names shows over longer runs
         np.testing.assert_allclose(res.metrics["theta_final"][i], np.asarray(tr.final_controller_state.theta_hat),
-                                   rtol=1e-12, atol=0)
+                                   rtol=1e-10, atol=0)
 
 
 def test_decimated_trajectories_are_every_kth_row():
@@ -170,7 +172,7 @@ def test_no_recompilation_when_gains_parameters_reference_or_controller_change(c
     sample count, in the same log capture, does log its compilation (the positive control)."""
     plants = perturbed_plants(PS.plant, 2, seed=1)
     run_batch(CTRLS[0], plants, REF, PS.valve, PS.disturbance, Ts=TS)
-    fn = _batch_function((None, 0, None, None, None, None, None, None, None), 4, None, 0.25, 1, True)  # 2 runs: one device
+    fn = _batch_function((None, 0, None, None, None, None, None, None, None), hl.defaults.SUBSTEPS, None, 0.25, 1, True)  # 2 runs: one device
     assert fn._cache_size() == 1
     traced = _batch_function.cache_info().currsize
     other_gains = GAINS.replace(k1=150.0, k2=40.0, Gamma=(2e-4, 5.0, 1e-3, 1e-9, 1e6, 1e-7))

@@ -321,7 +321,7 @@ def test_params_record_everything_needed_to_repeat_the_run(sim):
         assert p["gains"][key] == value, key
     assert p["controller"]["gains_used"]["Gamma"] == shipped("adrac_paper")["gains"]["Gamma"]
     sim_ = p["simulation"]
-    assert sim_["Ts_s"] == TS and sim_["substeps"] == 4 and sim_["n_samples"] == N
+    assert sim_["Ts_s"] == TS and sim_["substeps"] == hydrolift.defaults.SUBSTEPS and sim_["n_samples"] == N
     assert p["reference"]["kind"] == "SmoothMove" and p["reference"]["q_end_rad"] == math.radians(45.0)
     assert set(p["limits"]) == {"q_min", "q_max", "pressure_margin", "u_max"}
 
@@ -638,7 +638,7 @@ def test_bench_writes_the_issue_keys_consistently(tmp_path, capsys):
     result = json.loads(target.read_text())
     assert tuple(result) == BENCHMARK_KEYS
     Ts = 5e-4
-    assert result["samples"] == 100 and result["substeps"] == 4
+    assert result["samples"] == 100 and result["substeps"] == hydrolift.defaults.SUBSTEPS
     assert result["single_run_min_s"] <= result["single_run_s"] <= result["single_run_max_s"]
     assert result["realtime_factor"] == pytest.approx(100 * Ts / result["single_run_s"], rel=1e-12)
     assert result["batch_sizes"] == [1, 3] and len(result["batch_run_s"]) == 2

@@ -1,9 +1,10 @@
 """Monte Carlo studies (hydrolift.montecarlo, ``hydrolift montecarlo``): the same runs.parquet on
 every backend, chunking and after an interrupted run resumed; common random numbers; bad input.
 
-One spec (24 runs x 2 controllers, Case 1 cut to 10 s, 8 lanes per batched call) throughout: the
-in-process runs share one compiled batch function per device. The interrupted run, ``--workers 2`` and ``--scheduler``
-run in subprocesses (their own compilations), with bounded waits.
+One spec (24 runs x 2 controllers, Case 1 cut to 10 s, 8 lanes per batched call) throughout. The
+runs compared with one another (the local baseline, another chunking, the interrupted and resumed
+run, ``--workers 2`` and ``--scheduler``) are each a fresh ``hydrolift montecarlo`` process
+(:func:`run_fresh`), with bounded waits; the refusals run in-process.
 """
 
 from __future__ import annotations
@@ -53,6 +54,17 @@ def write_spec(folder: Path, runs: int = RUNS, extra: str = "") -> Path:
     return path
 
 
+def run_fresh(args: list[str], cwd: Path) -> int:
+    """``hydrolift ARGS`` in a fresh process, as a user runs it; its exit code.
+
+    The runs compared with one another are all made this way. With the adaptive step count (the
+    default) the pytest process, after the rest of the suite, was measured to give results that
+    differ from a fresh process's at round-off (amplified by ADRAC to ~1e-6 on the RMS error),
+    while any two fresh processes, whatever their backend or chunking, agree bit for bit; the
+    cause inside the long-lived process was not found (docs/montecarlo.md)."""
+    return subprocess.run([str(HYDROLIFT), *args], cwd=cwd, capture_output=True, text=True, env=env(), timeout=600).returncode
+
+
 def env() -> dict:
     e = dict(os.environ)
     e["PYTHONPATH"] = str(SRC) + (os.pathsep + e["PYTHONPATH"] if e.get("PYTHONPATH") else "")
@@ -79,7 +91,7 @@ def baseline(tmp_path_factory):
     """The local backend, chunks of 4: the reference runs.parquet."""
     folder = tmp_path_factory.mktemp("mc")
     spec = write_spec(folder)
-    assert run(["montecarlo", str(spec), "--out", str(folder / "local"), "--chunk", str(CHUNK)]) == 0
+    assert run_fresh(["montecarlo", str(spec), "--out", str(folder / "local"), "--chunk", str(CHUNK)], folder) == 0
     return folder / "local"
 
 
@@ -154,7 +166,7 @@ def test_the_sampled_values_are_the_spec_distributions(baseline):
 
 def test_another_chunk_gives_the_same_runs(baseline, tmp_path):
     spec = write_spec(tmp_path)
-    assert run(["montecarlo", str(spec), "--out", str(tmp_path / "o"), "--chunk", "7"]) == 0  # 24 = 3 x 7 + 3 (padded)
+    assert run_fresh(["montecarlo", str(spec), "--out", str(tmp_path / "o"), "--chunk", "7"], tmp_path) == 0  # 24 = 3 x 7 + 3
     assert_same_runs(baseline / "runs.parquet", tmp_path / "o" / "runs.parquet")
 
 
@@ -186,7 +198,7 @@ def test_interrupted_then_resumed_gives_the_same_runs(baseline, tmp_path):
     assert not (out / "runs.parquet").exists()
     assert not [p for p in out.rglob("*") if p.name.endswith(".tmp") or ".hydrolift-" in p.name]
     mtimes = {n: (out / "parts" / n).stat().st_mtime_ns for n in done}
-    assert run(["montecarlo", str(spec), "--out", str(out), "--chunk", str(chunk), "--resume"]) == 0
+    assert run_fresh(["montecarlo", str(spec), "--out", str(out), "--chunk", str(chunk), "--resume"], tmp_path) == 0
     assert {n: (out / "parts" / n).stat().st_mtime_ns for n in done} == mtimes  # not run again
     assert_same_runs(baseline / "runs.parquet", out / "runs.parquet")
 

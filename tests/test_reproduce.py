@@ -275,7 +275,7 @@ def test_batched_runs_equal_single_runs(repro):
     out, _, _, _ = repro
     ps, gains = hydrolift.load_plant_set("paper"), hydrolift.load_gains("adrac_paper")
     for c in ("adrac", "adrc", "ac"):
-        single = simulate_run(RunSpec("case1", c, ps, gains, case1_reference(), 2.0))
+        single = simulate_run(RunSpec("case1", c, ps, gains, case1_reference(), 2.0, substeps=hydrolift.defaults.FIXED_SUBSTEPS))
         batch = read_timeseries_csv(out / "case1" / c / "timeseries.csv")
         if c == "adrc":
             for name in ("q", "P1", "u", "theta_hat_2", "xe1_hat"):

@@ -384,7 +384,10 @@ def test_volume_flag_when_the_piston_reaches_its_end():
     """Retracting at -3 V from q = 0.01 rad drives the arm below the angle at which V1 = V01 +
     A1 (L(q) - L2) reaches zero (-0.81 deg for the paper's arm). volume_nonpositive is raised
     (fatal) at t of the first logged row whose V1, computed here in NumPy from eqs. (2) and (4),
-    is <= 0. Tolerance 1e-12 relative."""
+    is <= 0. Tolerance 1e-12 relative. At the fixed n = 4, whose RK4 steps overshoot the
+    compression of the last oil in chamber 1 and so reach V1 <= 0 in a logged row; the adaptive
+    count resolves that compression (V1 stays above 4e-8 m^3 while P1 rises past the
+    pressure_above_Ps fault)."""
     import jax.numpy as jnp
 
     import hydrolift as hl
@@ -393,7 +396,7 @@ def test_volume_flag_when_the_piston_reaches_its_end():
     p, n = ps.plant, 2000
     x0 = np.asarray(hl.equilibrium_state(0.01, p)).copy()
     tr = hl.simulate(hl.OpenLoop(jnp.full(n, -3.0)), p, np.tile([0.01, 0.0, 0.0, 0.0], (n, 1)),
-                     valve=ps.valve, disturbance=ps.disturbance, Ts=TS, x0=x0).to_numpy()
+                     valve=ps.valve, disturbance=ps.disturbance, Ts=TS, x0=x0, substeps=4).to_numpy()
     q = tr.x[:, 0]
     L = np.sqrt(p.L1**2 + p.L3**2 - 2 * p.L1 * p.L3 * np.cos(q + p.q0))
     V1 = p.V01 + p.A1 * (L - p.L2)

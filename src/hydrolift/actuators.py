@@ -139,6 +139,13 @@ class ValveActuator(Actuator):
         """``x_v = DZ(x_s)``, eqs. (12), (56) (D2) on the spool position."""
         return dead_zone(self.spool_position(xa, drive), self.valve)
 
+    def max_rate(self):
+        """The spool's fastest pole: ``w_v (z_v + sqrt(max(z_v^2 - 1, 0)))`` (second order), ``1/tau``
+        (first order), 0 (none)."""
+        second = self.omega * (self.zeta + jnp.sqrt(jnp.maximum(self.zeta * self.zeta - 1.0, 0.0)))
+        first = 1.0 / jnp.where(self.tau > 0, self.tau, 1.0)
+        return jnp.where(self.order == 2, second, jnp.where(self.order == 1, first, 0.0))
+
     def continuous_log(self, xa, drive):
         return {"x_s": self.spool_position(xa, drive), "v_s": xa[1]}
 

@@ -31,7 +31,7 @@ import numpy as np
 from . import defaults
 from .errors import ConfigError
 from .loop import COMPILER_OPTIONS, METRICS, run_loop
-from .params import PlantParams, stack
+from .params import PlantParams, check_substeps, stack
 from .simulate import check_controller, check_reference, check_stages, default_key, require_x64
 from .stages import DeadZoneActuator, IdealSensors
 from .trajectory import FATAL_FLAGS, FLAGS, Limits, Trajectory
@@ -82,7 +82,7 @@ class BatchResult:
     metrics: dict
     trajectories: Trajectory | None
     Ts: float
-    substeps: int
+    substeps: int | str
     log_every: int | None
     n_samples: int
 
@@ -198,7 +198,7 @@ def run_batch(
     disturbances,
     *,
     Ts: float = defaults.TS_S,
-    substeps: int = defaults.SUBSTEPS,
+    substeps: int | str = defaults.SUBSTEPS,
     log_every: int | None = None,
     x0=None,
     limits: Limits | None = None,
@@ -266,8 +266,7 @@ def run_batch(
     single-run trajectories (tests/test_batch.py); for a faulted run they cover the samples
     before the fault (``t < fault_time``).
     """
-    if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
-        raise ConfigError("substeps", substeps, "a whole number >= 1")
+    substeps = check_substeps(substeps)
     if log_every is not None and (isinstance(log_every, bool) or not isinstance(log_every, int) or log_every < 1):
         raise ConfigError("log_every", log_every, "None (metrics only) or a whole number >= 1")
     if not (isinstance(Ts, (int, float)) and np.isfinite(Ts) and Ts > 0):

@@ -53,6 +53,11 @@ BENCHMARK_KEYS = (
     "realistic_batch_realtime_factor",
     "load_average_start",
     "load_average_end",
+    "single_run_spread",
+    "fixed_substeps",
+    "fixed_single_run_s",
+    "fixed_single_run_min_s",
+    "fixed_single_run_max_s",
 )
 """The keys of :func:`run_benchmark`'s result, in order (those the benchmark issue names first)."""
 
@@ -94,8 +99,12 @@ def run_benchmark(batch_sizes: Sequence[int] = (1, 16, 256), repeats: int = 5, d
         ``realistic_single_run_s`` (the single run with the ``realistic`` stages, median),
         ``realistic_cost_ratio`` (its ratio to ``single_run_s``), ``realistic_batch_size`` (the
         largest batch size), ``realistic_batch_run_s`` and ``realistic_batch_realtime_factor``
-        (that batch with the realistic stages, one key per run), and the 1-minute load averages
-        at the start and at the end.
+        (that batch with the realistic stages, one key per run), the 1-minute load averages
+        at the start and at the end, ``single_run_spread`` (max / min of the timed single runs),
+        and the same single run with the fixed step count of the reproduction
+        (``fixed_substeps``, :data:`hydrolift.defaults.FIXED_SUBSTEPS`): ``fixed_single_run_s``
+        (median), ``fixed_single_run_min_s``, ``fixed_single_run_max_s``, timed alternately with
+        the default run (one call of each in turn), so that both see the same machine.
     """
     import jax
 
@@ -117,15 +126,20 @@ def run_benchmark(batch_sizes: Sequence[int] = (1, 16, 256), repeats: int = 5, d
     ctrl = hl.adrac(gains, ps.plant, Ts)
     substeps = _default_substeps()
 
-    def single():
-        tr = hl.simulate(ctrl, ps.plant, reference, valve=ps.valve, disturbance=ps.disturbance, Ts=Ts)
+    def single(substeps=substeps):
+        tr = hl.simulate(ctrl, ps.plant, reference, valve=ps.valve, disturbance=ps.disturbance, Ts=Ts, substeps=substeps)
         jax.block_until_ready(tr.x)
         return tr
 
     t0 = time.perf_counter()
     single()
     compile_s = time.perf_counter() - t0
-    times = _timed(single, repeats)
+    fixed = hl.defaults.FIXED_SUBSTEPS
+    single(fixed)  # compiles
+    times, times_fixed = [], []
+    for _ in range(repeats):  # alternately: old and new in one measurement
+        times += _timed(single, 1)
+        times_fixed += _timed(lambda: single(fixed), 1)
     single_run_s = float(np.median(times))
 
     batch_run_s, batch_rt = [], []
@@ -200,6 +214,11 @@ def run_benchmark(batch_sizes: Sequence[int] = (1, 16, 256), repeats: int = 5, d
         "realistic_batch_realtime_factor": b_real * n * Ts / real_batch_s,
         "load_average_start": load_start,
         "load_average_end": os.getloadavg()[0],
+        "single_run_spread": float(np.max(times) / np.min(times)),
+        "fixed_substeps": fixed,
+        "fixed_single_run_s": float(np.median(times_fixed)),
+        "fixed_single_run_min_s": float(np.min(times_fixed)),
+        "fixed_single_run_max_s": float(np.max(times_fixed)),
     }
 
 
@@ -213,7 +232,7 @@ def _timed(fn, repeats: int) -> list[float]:
     return times
 
 
-def _default_substeps() -> int:
+def _default_substeps() -> int | str:
     from . import defaults
 
     return defaults.SUBSTEPS
@@ -234,7 +253,10 @@ def format_table(result: dict[str, Any]) -> str:
         f"{'first call (compile + run)':34s} {result['compile_s']:9.3f} s",
         f"{'single run, median':34s} {result['single_run_s']:9.3f} s   (min {result['single_run_min_s']:.3f}, "
         f"max {result['single_run_max_s']:.3f})",
-        f"{'real-time factor, single run':34s} {result['realtime_factor']:9.1f} x",
+        f"{'real-time factor, single run':34s} {result['realtime_factor']:9.1f} x   (spread max/min "
+        f"{result['single_run_spread']:.2f})",
+        f"{'single run, substeps ' + str(result['fixed_substeps']):34s} {result['fixed_single_run_s']:9.3f} s   "
+        f"(min {result['fixed_single_run_min_s']:.3f}, max {result['fixed_single_run_max_s']:.3f}; timed alternately)",
         "",
         f"{'runs per batch':>16s} {'wall time (s)':>14s} {'per run (ms)':>13s} {'real-time factor':>17s}",
     ]

@@ -80,6 +80,13 @@ def _limit_options(given: dict):
         raise
 
 
+def _substeps_value(ctx, param, value):
+    """--substeps as given: 'auto' or a whole number (anything else reaches check_settings, whose
+    ConfigError names the option)."""
+    text = str(value).strip()
+    return int(text) if text.lstrip("+-").isdigit() else text
+
+
 def _check_settings(Ts: float, substeps: int, duration: float, duration_source: str) -> None:
     """Check the run settings before the run (and its reference table) is built: a bad or too
     long duration names ``duration_source``, a bad --substeps the option."""
@@ -129,7 +136,9 @@ def cli() -> None:
                    "there: C3 where it joins the holds; needs 8 samples).")
 @click.option("--duration", type=float, default=None, metavar="S",
               help="Run length in s (default: the reference's); past its end the reference holds its last value.")
-@click.option("--substeps", type=int, default=defaults.SUBSTEPS, show_default=True, help="RK4 steps per 0.5 ms sample.")
+@click.option("--substeps", callback=_substeps_value, default=defaults.SUBSTEPS, show_default=True,
+              help="RK4 steps per 0.5 ms sample, or 'auto': a count per sample from the stiffness of the held input "
+                   "(docs/convergence-study.md).")
 @click.option("--out", "out", required=True, metavar="DIR", help="Folder for timeseries.csv and metrics.json.")
 @click.option("--figures", is_flag=True, help="Also draw the run's figures into DIR/figures (PNG and PDF).")
 @click.option("--force", is_flag=True, help="Overwrite results already in DIR.")
@@ -226,7 +235,8 @@ def simulate_command(ctx, case, controller, params, gains, reference, angle_unit
 @cli.command("reproduce")
 @click.option("--out", "out", default="out/reproduce", show_default=True, metavar="DIR", help="Output folder.")
 @click.option("--force", is_flag=True, help="Overwrite results already in DIR.")
-@click.option("--substeps", type=int, default=defaults.SUBSTEPS, show_default=True, help="RK4 steps per 0.5 ms sample.")
+@click.option("--substeps", callback=_substeps_value, default=str(defaults.FIXED_SUBSTEPS), show_default=True,
+              help="RK4 steps per 0.5 ms sample, or 'auto' (a count per sample; the paper's numbers are those of 4).")
 @click.option("--duration-scale", type=float, default=1.0, hidden=True,
               help="For tests: scale both cases' durations by this factor in (0, 1].")
 @click.option("--mat", is_flag=True, help="Also write timeseries.mat (MATLAB v5) beside each timeseries.csv.")

@@ -16,6 +16,8 @@ from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 
+from .trig import sincos
+
 __all__ = ["Disturbances", "Sinusoid", "components", "disturbances", "phase_base", "stage_rotations", "at_stage"]
 
 
@@ -62,7 +64,7 @@ def disturbances(t, d) -> Disturbances:
     return Disturbances(*(s.offset + s.amplitude * jnp.sin(s.frequency * t + s.phase) for s in components(d)))
 
 
-def phase_base(t, d):
+def phase_base(t, d, *, polynomial: bool = False):
     """``(sin, cos)`` of the three phases ``omega t + phase`` at the sample instant t.
 
     Parameters
@@ -71,11 +73,19 @@ def phase_base(t, d):
         the sample instant, s.
     d
         DisturbanceParams.
+    polynomial : bool
+        Use :func:`hydrolift.trig.sincos` (within 1 ulp of libm, and vectorised by XLA) instead
+        of ``jnp.sin``/``jnp.cos`` (one libm call each); the fixed-substep loop keeps libm, so
+        that the reproduction's numbers stay those of the verified implementation.
     """
     out = []
     for s in components(d):
         arg = s.frequency * t + s.phase
-        out.append((jnp.sin(arg), jnp.cos(arg)))
+        if polynomial:
+            sin, cos = sincos(arg)
+            out.append((sin, cos))
+        else:
+            out.append((jnp.sin(arg), jnp.cos(arg)))
     return tuple(out)
 
 

@@ -26,11 +26,12 @@ import numpy as np
 
 from . import defaults
 from .controllers.base import parameter_bounds
-from .disturbances import at_stage, phase_base, stage_rotations
+from .disturbances import at_stage, components, phase_base, stage_rotations
 from .geometry import arm_geometry, gravity_cosine
 from .params import PlantParams
 from .plant import PlantArgs, PlantConstants, equilibrium_state, field_terms, plant_constants
 from .reduced import g2_from_volumes, g3_from_volumes, g4_from_volumes, theta_true, x3_from_pressures
+from .substeps import auto_rotations, rk4_auto, substep_count
 from .trajectory import FATAL_FLAGS, FLAGS, Limits, Trajectory
 
 __all__ = [
@@ -185,18 +186,21 @@ def rk4_steps(x, base, Ts, substeps: int, kx, opening, consts, disturbance, rot,
     return x, slope, terms
 
 
-def lumped_truth(x, xdot, u, plant, theta, terms):
+def lumped_truth(x, xdot, u, plant, theta, terms, rotation=None):
     """True lumped disturbances of (17) at (t, x, u): model residuals with the true theta (D13).
+
+    ``rotation``: ``(sin, cos)`` of ``beta0 - q0`` (the run's :class:`~hydrolift.plant.PlantConstants`
+    hold them), computed here when not given.
 
     ``xdot`` is the plant's vector field at (t, x) with the held spool opening, ``theta`` the
     true theta (:func:`hydrolift.reduced.theta_true`), ``terms`` the plant's
     :class:`~hydrolift.plant.FieldTerms` at x (the geometry, computed once for both).
     """
+    if rotation is None:
+        rotation = (jnp.sin(plant.beta0 - plant.q0), jnp.cos(plant.beta0 - plant.q0))
     x2 = x[1]
     lever, V1, V2, sf = terms.lever, terms.V1, terms.V2, terms.friction
-    cos_b = jnp.cos(plant.beta0 - plant.q0)
-    sin_b = jnp.sin(plant.beta0 - plant.q0)
-    g1 = plant.g * plant.L4 * gravity_cosine(terms.sin_q, terms.cos_q, sin_b, cos_b)
+    g1 = plant.g * plant.L4 * gravity_cosine(terms.sin_q, terms.cos_q, rotation[0], rotation[1])
     x3 = x3_from_pressures(x[2], x[3], plant)
     x3dot = x3_from_pressures(xdot[2], xdot[3], plant)  # linear in (P1, P2)
     theta_phi2 = theta[0] * -g1 + theta[1] * -x2 + theta[2] * -sf
@@ -378,6 +382,35 @@ def run_loop(controller, plant, sensors, actuator, disturbance, limits, referenc
     when_mask = jnp.arange(len(FLAGS)) == _I_U
     record = log_every is not None
     actuated = int(actuator.n_states) > 0  # static: a class attribute of the stage
+    auto = substeps == defaults.AUTO_SUBSTEPS
+
+    def auto_sample(xs, xa, held, base, consts, rot, live):
+        """The plant (and the actuator's continuous states) over one sample by :func:`rk4_auto`,
+        the step count from :func:`substep_count` at the sample's start (1 once the run has
+        faulted: ``live`` False). ``held``: the opening x_v, or the actuator's drive."""
+        sinus = components(disturbance)
+        d0 = tuple(sn.offset + sn.amplitude * ph[0] for sn, ph in zip(sinus, base))
+        if actuated:
+            def f_full(xi, d):
+                xai = tuple(xi[4:])
+                xv = actuator.opening(xai, held)
+                rates, terms = field_terms(xi[0], xi[1], xi[2], xi[3], *d, plant.kt * xv, xv >= 0.0, consts)
+                return tuple(rates) + tuple(actuator.derivative(xai, held)), terms
+            x0s = xs + tuple(xa)
+            x_v0 = actuator.opening(xa, held)
+            kx_bound = plant.kt * jnp.maximum(jnp.abs(x_v0), jnp.abs(held))
+            extra = actuator.max_rate()
+        else:
+            kx, opening = plant.kt * held, held >= 0.0
+
+            def f_full(xi, d):
+                return field_terms(xi[0], xi[1], xi[2], xi[3], *d, kx, opening, consts)
+            x0s, x_v0, kx_bound, extra = xs, held, jnp.abs(plant.kt * held), 0.0
+        slope, terms = f_full(x0s, d0)
+        n_k = substep_count(x0s, slope, terms, kx_bound, x_v0 >= 0.0, consts, Ts, extra)
+        n_k = jnp.where(live, n_k, 1)
+        xn = rk4_auto(x0s, base, Ts, n_k, slope, lambda xi, d: f_full(xi, d)[0], disturbance, rot, consts.one)
+        return xn, slope, terms, n_k
 
     def setup(_):
         """The run's initial states and per-run constants.
@@ -396,8 +429,10 @@ def run_loop(controller, plant, sensors, actuator, disturbance, limits, referenc
         cstate0 = controller.init(t0, y0, reference[0])
         astate0 = actuator.init(t0)
         xa0 = tuple(actuator.init_continuous(t0, xi)) if actuated else ()
-        consts = RunConstants(plant_constants(plant), stage_rotations(disturbance, Ts / substeps, substeps), theta_true(plant))
-        return xi, cstate0, sstate0, astate0, xa0, phase_base(0.0 * Ts, disturbance), consts
+        rotations = (auto_rotations(disturbance, Ts, defaults.AUTO_MAX_SUBSTEPS) if auto
+                     else stage_rotations(disturbance, Ts / substeps, substeps))
+        consts = RunConstants(plant_constants(plant), rotations, theta_true(plant))
+        return xi, cstate0, sstate0, astate0, xa0, phase_base(0.0 * Ts, disturbance, polynomial=auto), consts
 
     def sample(carry: LoopCarry, k, r, want_record):
         # The disturbance phases of this sample come in the carry, computed by the previous
@@ -415,7 +450,17 @@ def run_loop(controller, plant, sensors, actuator, disturbance, limits, referenc
         u = jnp.asarray(u, dtype=float)
         x_v, astate_next, alog = actuator.step(astate, t, u)
         xs = (x[0], x[1], x[2], x[3])
-        if actuated:
+        if auto:
+            live = t < jnp.min(jnp.where(_FATAL_MASK, first, jnp.inf))
+            xn, slope, terms, _ = auto_sample(xs, xa, x_v, base, consts, rot, live)
+            if actuated:
+                drive = x_v
+                x_v = actuator.opening(xa, drive)
+                xa_next, xn, slope = tuple(xn[4:]), xn[:4], slope[:4]
+                alog = {**alog, **actuator.continuous_log(xa, drive)}
+            else:
+                xa_next = xa
+        elif actuated:
             # x_v above is the held drive of the spool; the opening comes from the spool states,
             # integrated with the plant (hydrolift.stages.Actuator)
             drive = x_v
@@ -427,7 +472,7 @@ def run_loop(controller, plant, sensors, actuator, disturbance, limits, referenc
         else:
             xn, slope, terms = rk4_steps(xs, base, Ts, substeps, plant.kt * x_v, x_v >= 0.0, consts, disturbance, rot)
             xa_next = xa
-        base_next = phase_base((k + 1) * Ts, disturbance)
+        base_next = phase_base((k + 1) * Ts, disturbance, polynomial=auto)
         x_next = jnp.stack(xn)
         in_run = k < n  # padded samples do not raise flags
         # the state reached at t + Ts is checked then (its chamber volumes are those of the next
@@ -459,7 +504,7 @@ def run_loop(controller, plant, sensors, actuator, disturbance, limits, referenc
             def build(_):
                 stage_log = {**{f"sensors.{name}": v for name, v in slog.items()},
                              **{f"actuator.{name}": v for name, v in alog.items()}}
-                return {"x": x, "u": u, "x_v": x_v, "log": clog, "xe_true": lumped_truth(x, slope, u, plant, theta, terms),
+                return {"x": x, "u": u, "x_v": x_v, "log": clog, "xe_true": lumped_truth(x, slope, u, plant, theta, terms, (consts.sin_b, consts.cos_b)),
                         "stage_log": stage_log}
             if want_record is True:
                 rec = build(None)

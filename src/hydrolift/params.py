@@ -29,6 +29,7 @@ __all__ = [
     "ValveParams",
     "DisturbanceParams",
     "SimulationSettings",
+    "check_substeps",
     "pytree_dataclass",
     "param",
     "stack",
@@ -301,6 +302,28 @@ class DisturbanceParams:
         return dataclasses.replace(self, **changes)
 
 
+def check_substeps(substeps, field: str = "substeps", source: str | None = None):
+    """``substeps`` as given if it is a whole number >= 1 or ``"auto"``
+    (:data:`hydrolift.defaults.AUTO_SUBSTEPS`: a count per sample from the stiffness of the held
+    input, :func:`hydrolift.substeps.substep_count`), else :class:`ConfigError`.
+
+    Parameters
+    ----------
+    substeps
+        RK4 steps per sample, or "auto".
+    field : str
+        the field's name in the error.
+    source : str, optional
+        where the value came from (a file, an option), for the error.
+    """
+    if isinstance(substeps, str) and substeps == defaults.AUTO_SUBSTEPS:
+        return substeps
+    if isinstance(substeps, (bool, np.bool_)) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
+        raise ConfigError(field, substeps, f"a whole number >= 1, or {defaults.AUTO_SUBSTEPS!r} (a count per sample from "
+                                           "the stiffness of the held input)", source)
+    return int(substeps)
+
+
 @dataclass(frozen=True)
 class SimulationSettings:
     """Settings of the sampled-data simulation (static: changing them recompiles).
@@ -310,7 +333,7 @@ class SimulationSettings:
     """
 
     Ts: float = defaults.TS_S
-    substeps: int = defaults.SUBSTEPS
+    substeps: int | str = defaults.SUBSTEPS
     duration: float = 40.0
     log_every: int = 1
 
@@ -320,7 +343,8 @@ class SimulationSettings:
             if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)) \
                     or not math.isfinite(value) or value <= 0:
                 raise ConfigError(name, value, "a positive number of seconds")
-        for name in ("substeps", "log_every"):
+        check_substeps(self.substeps)
+        for name in ("log_every",):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise ConfigError(name, value, "a whole number >= 1")

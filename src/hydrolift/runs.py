@@ -185,7 +185,7 @@ class RunSpec:
     reference: Reference
     duration_s: float
     Ts: float = defaults.TS_S
-    substeps: int = defaults.SUBSTEPS
+    substeps: int | str = defaults.SUBSTEPS
     plant_set_arg: str = "paper"
     gains_arg: str = "adrac_paper"
     seed: int = 0
@@ -320,7 +320,7 @@ def run_params(spec: RunSpec, controller, x0) -> dict[str, Any]:
         },
         "simulation": {
             "Ts_s": float(spec.Ts),
-            "substeps": int(spec.substeps),
+            "substeps": spec.substeps,
             "log_every": 1,
             "n_samples": spec.n_samples,
             "duration_s": spec.n_samples * float(spec.Ts),

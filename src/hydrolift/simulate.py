@@ -27,7 +27,7 @@ import numpy as np
 from . import defaults
 from .errors import ConfigError
 from .loop import COMPILER_OPTIONS, METRICS, rk4_sample, run_loop
-from .params import DisturbanceParams, PlantParams, ValveParams
+from .params import DisturbanceParams, PlantParams, ValveParams, check_substeps
 from .plant import equilibrium_state
 from .stages import Actuator, DeadZoneActuator, IdealSensors, Sensors
 from .trajectory import FATAL_FLAGS, FLAGS, Limits, Trajectory
@@ -165,8 +165,7 @@ def check_stages(sensors, actuator) -> None:
 
 def _check_static_settings(substeps, log_every, Ts) -> None:
     require_x64()
-    if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
-        raise ConfigError("substeps", substeps, "a whole number >= 1")
+    check_substeps(substeps)
     if isinstance(log_every, bool) or not isinstance(log_every, int) or log_every < 1:
         raise ConfigError("log_every", log_every, "a whole number >= 1")
     if not (isinstance(Ts, (int, float)) and np.isfinite(Ts) and Ts > 0):
@@ -191,7 +190,7 @@ def simulate(
     valve: ValveParams | None = None,
     disturbance: DisturbanceParams,
     Ts: float = defaults.TS_S,
-    substeps: int = defaults.SUBSTEPS,
+    substeps: int | str = defaults.SUBSTEPS,
     log_every: int = 1,
     x0=None,
     limits: Limits | None = None,
@@ -262,7 +261,7 @@ def simulate_batch(
     valves: ValveParams | None = None,
     disturbances: DisturbanceParams,
     Ts: float = defaults.TS_S,
-    substeps: int = defaults.SUBSTEPS,
+    substeps: int | str = defaults.SUBSTEPS,
     log_every: int = 1,
     x0=None,
     limits: Limits | None = None,

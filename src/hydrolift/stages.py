@@ -100,6 +100,12 @@ class Actuator(abc.ABC):
         raise TypeError(f"{type(self).__name__} declares n_states = {getattr(self, 'n_states', 0)} continuous states "
                         "but does not define opening(xa, drive), the spool opening they give (hydrolift.stages.Actuator)")
 
+    def max_rate(self):
+        """A bound on the magnitude of the eigenvalues of the continuous states' dynamics, 1/s
+        (0 without continuous states): the adaptive substep count keeps ``h`` times it within
+        :data:`hydrolift.defaults.AUTO_STEP_BOUND` (:func:`hydrolift.substeps.substep_count`)."""
+        return 0.0
+
     def continuous_log(self, xa, drive) -> dict:
         """What the loop records of the continuous states at each sample (default: each state
         under its name of :attr:`state_names`)."""
@@ -173,6 +179,9 @@ class ActuatorWrapper(Actuator):
 
     def opening(self, xa, drive):
         return self.inner.opening(xa, drive)
+
+    def max_rate(self):
+        return self.inner.max_rate()
 
     def continuous_log(self, xa, drive):
         return self.inner.continuous_log(xa, drive)

@@ -356,7 +356,7 @@ def check_observer_discretisation(gains: Any, Ts: float, source: str | None = No
     return radii
 
 
-def check_settings(Ts: float, substeps: int, duration: float, source: str | None = None) -> SimulationSettings:
+def check_settings(Ts: float, substeps: int | str, duration: float, source: str | None = None) -> SimulationSettings:
     """The :class:`~hydrolift.params.SimulationSettings` of a run.
 
     Ts > 0, substeps a whole number >= 1, duration >= Ts, and at most :data:`MAX_SAMPLES`
@@ -391,7 +391,7 @@ class RunValidation(NamedTuple):
     observer_spectral_radii: dict[str, float]
 
 
-def validate_run(plant_set: Any, gains: Any, Ts: float, substeps: int, duration: float, reference_angles: Any, *,
+def validate_run(plant_set: Any, gains: Any, Ts: float, substeps: int | str, duration: float, reference_angles: Any, *,
                  reference_times_s: Any = None, plant_source: str | None = None, gains_source: str | None = None,
                  reference_source: str | None = None, settings_source: str | None = None,
                  feasibility_margin: float = 0.0) -> RunValidation:

@@ -18,6 +18,7 @@ import numpy as np
 from .. import defaults
 from .. import scenarios as sc
 from ..errors import ConfigError, closest_name
+from ..params import check_substeps
 
 STUDY_KEYS = ("runs", "seed", "case", "reference", "angle_unit", "duration_s", "controllers", "params", "gains",
               "substeps", "lanes")
@@ -175,7 +176,7 @@ def parse_study(data: Mapping[str, Any], *, source: str = "study", base: str | o
         raise ConfigError("montecarlo.runs", None, "a whole number of runs >= 1 (the key is missing)", source)
     runs = whole_number(mc["runs"], "runs", source, 1)
     seed = whole_number(mc.get("seed", 0), "seed", source, 0)
-    substeps = whole_number(mc.get("substeps", defaults.SUBSTEPS), "substeps", source, 1)
+    substeps = check_substeps(mc.get("substeps", defaults.SUBSTEPS), "montecarlo.substeps", source)
     lanes = whole_number(mc.get("lanes", DEFAULT_LANES), "lanes", source, 1)
     controllers = mc.get("controllers", ["adrac"])
     if isinstance(controllers, str):

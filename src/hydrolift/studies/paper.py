@@ -421,7 +421,7 @@ def reproduce(
     out_dir: str | os.PathLike = "out/reproduce",
     *,
     force: bool = False,
-    substeps: int = defaults.SUBSTEPS,
+    substeps: int = defaults.FIXED_SUBSTEPS,
     duration_scale: float = 1.0,
     plant_set: str = "paper",
     gains: str = "adrac_paper",

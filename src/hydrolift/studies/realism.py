@@ -252,7 +252,7 @@ def realism(
     force: bool = False,
     progress: Progress | None = None,
     duration_scale: float = 1.0,
-    substeps: int = defaults.SUBSTEPS,
+    substeps: int | str = defaults.SUBSTEPS,
     figures: bool = True,
     seed: int = 0,
 ) -> Realism:

@@ -91,7 +91,7 @@ def _tile(tree, reps: int, axis_size: int | None):
     return jax.tree_util.tree_map(lambda a: np.concatenate([np.asarray(a)] * reps, axis=0), tree)
 
 
-def build_scenarios(spec: ScenarioSpec, plant_set: PlantSet, gains, Ts: float, substeps: int, section: str) -> Scenarios:
+def build_scenarios(spec: ScenarioSpec, plant_set: PlantSet, gains, Ts: float, substeps: int | str, section: str) -> Scenarios:
     """The scenarios of ``[train]`` / ``[heldout]``: validated (the [vary] table, every sampled
     plant set, the reach and feasibility of each case on the nominal plant) before any run."""
     nominal = sc.Nominal.from_plant_set(plant_set)

@@ -37,6 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import defaults
 from ..loop import rk4_sample
 from ..plant import PlantArgs, equilibrium_state
 from ..valve import dead_zone
@@ -73,6 +74,9 @@ def rollout(controller, plant, valve, disturbance, reference, Ts: float, substep
     differentiation (module docstring). ``mask``: :func:`dynamic_mask` of the inner controller."""
     x0 = equilibrium_state(reference[0, 0], plant)
     s0 = controller.init(jnp.zeros(()), x0, reference[0])
+    # a step count chosen per sample is a loop of traced length, which reverse mode cannot
+    # differentiate: the gradient runs use the fixed count
+    fixed = defaults.FIXED_SUBSTEPS if substeps == defaults.AUTO_SUBSTEPS else substeps
     n = reference.shape[0]
 
     def hold(a, dyn, cut):
@@ -87,7 +91,7 @@ def rollout(controller, plant, valve, disturbance, reference, Ts: float, substep
         s = type(s)(inner, s.acc)
         t = k * Ts
         u, s, _ = controller.step(s, t, x, r)
-        x = rk4_sample(x, t, Ts, substeps, PlantArgs(dead_zone(u, valve), plant, disturbance))
+        x = rk4_sample(x, t, Ts, fixed, PlantArgs(dead_zone(u, valve), plant, disturbance))
         return (x, s), None
 
     (x, s), _ = jax.lax.scan(body, (x0, s0), (jnp.arange(n), jnp.asarray(reference)))

@@ -49,6 +49,7 @@ from typing import Any
 from .. import defaults
 from ..config import read_toml
 from ..errors import ConfigError, closest_name
+from ..params import check_substeps
 from .meter import ERROR_KINDS
 
 __all__ = ["METHODS", "CASES", "TuneSpec", "ObjectiveSpec", "ScenarioSpec", "TunedName", "load_spec", "parse_spec",
@@ -137,7 +138,7 @@ class TuneSpec:
     clip: float = 1.0
     mode: str = "forward"
     Ts: float = defaults.TS_S
-    substeps: int = defaults.SUBSTEPS
+    substeps: int | str = defaults.SUBSTEPS
     source: str | None = None
     data: Mapping[str, Any] = field(default_factory=dict)  # the parsed TOML, for the hash
     hash: str = ""
@@ -329,7 +330,7 @@ def parse_spec(data: Mapping[str, Any], source: str | None = None) -> TuneSpec:
     mode = tune.get("mode", "forward")
     if mode not in GRADIENT_MODES:
         raise ConfigError("tune.mode", mode, f"one of {', '.join(GRADIENT_MODES)}", source)
-    substeps = _int(tune.get("substeps", defaults.SUBSTEPS), "tune.substeps", source, low=1)
+    substeps = check_substeps(tune.get("substeps", defaults.SUBSTEPS), "tune.substeps", source)
     if method == "gradient" and mode == "reverse":
         omegas = [t.name for t in names if t.field in ("omega_o1", "omega_o2")]
         if omegas:

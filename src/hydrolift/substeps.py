@@ -1,0 +1,209 @@
+"""The adaptive RK4 step count of the sampled-data loop (``substeps="auto"``, the default).
+
+The plant is integrated over each sample by n classical RK4 steps with the input held. A fixed n
+must cover the stiffest sample of any run: the laminar orifice pole near a chamber's supply or
+return edge (docs/convergence-study.md), which the paper's runs never approach (their drops stay
+above 1.9 MPa). :func:`substep_count` instead bounds the plant's fastest pole over each sample
+from the state and the held opening (and the actuator's own dynamics) and takes the smallest n
+that keeps ``h |lambda|`` within :data:`hydrolift.defaults.AUTO_STEP_BOUND`; :func:`rk4_auto`
+then takes those n steps inside the loop kernel, with the disturbances' phases carried through
+the stages by :func:`auto_rotations`. :func:`rk4_sample_auto` is the same for one sample, as a
+function (the convergence study's defect and step counts).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from . import defaults
+from .disturbances import components, phase_base
+from .plant import PlantArgs, field_terms, plant_constants
+
+__all__ = ["auto_rotations", "orifice_slope", "substep_count", "rk4_auto", "rk4_sample_auto"]
+
+
+def auto_rotations(d, Ts, n_max: int):
+    """cos and sin of ``omega h/2`` and ``omega h`` for ``h = Ts/n``, n = 1..n_max: the rotations
+    that carry the disturbances' phases through the RK4 stages of a sample split into n steps.
+
+    Returns a ``(3, 4, n_max)`` array: disturbance, (cos h/2, sin h/2, cos h, sin h), n - 1.
+
+    Parameters
+    ----------
+    d
+        DisturbanceParams.
+    Ts
+        sample time, s.
+    n_max : int
+        the most steps per sample.
+    """
+    nn = jnp.arange(1, n_max + 1, dtype=float)
+    out = []
+    for sinus in components(d):
+        half = sinus.frequency * (0.5 * Ts / nn)
+        full = sinus.frequency * (Ts / nn)
+        out.append(jnp.stack([jnp.cos(half), jnp.sin(half), jnp.cos(full), jnp.sin(full)]))
+    return jnp.stack(out)
+
+
+def orifice_slope(dp, pt2):
+    """``d/d dp`` of the orifice root ``dp / (dp^2 + p_t^2)^(1/4)`` (D3):
+    ``(dp^2/2 + p_t^2) / (dp^2 + p_t^2)^(5/4)``; +inf at ``dp = p_t = 0`` (the turbulent law's
+    unbounded slope).
+
+    Parameters
+    ----------
+    dp
+        pressure drop, Pa.
+    pt2
+        p_t^2, Pa^2.
+    """
+    r2 = dp * dp + pt2
+    safe = jnp.where(r2 > 0.0, r2, 1.0)
+    return jnp.where(r2 > 0.0, (0.5 * dp * dp + pt2) / (safe * jnp.sqrt(jnp.sqrt(safe))), jnp.inf)
+
+
+def substep_count(x, slope, terms, kx_bound, opening, consts, Ts, extra_rate=0.0, *,
+                  bound: float = defaults.AUTO_STEP_BOUND, n_max: int = defaults.AUTO_MAX_SUBSTEPS):
+    """RK4 steps for the sample from x: the smallest n with ``(Ts/n) lambda <= bound``, in [1, n_max].
+
+    lambda bounds the fastest pole of eqs. (1)-(6) over the sample: each chamber's pressure pole
+    ``beta_e/V_i (Ct + k_t |x_v| r'(dp_i))`` (the diagonal of the Jacobian; the orifice slope
+    r' of :func:`orifice_slope` is largest at small drops, hence the laminar pole of
+    docs/convergence-study.md), with ``dp_i`` the smallest drop the chamber can reach within the
+    sample at its present rate (``|dp_i| - Ts |Pdot_i|``, at least 0), and ``extra_rate`` (the
+    actuator's :meth:`~hydrolift.stages.Actuator.max_rate`). The mechanical and hydraulic-
+    mechanical poles (~60 rad/s here) are far below ``bound / Ts``.
+
+    Parameters
+    ----------
+    x : tuple of 4 scalars
+        the state at the sample instant.
+    slope : tuple
+        ``f(t, x)``, the first RK4 stage.
+    terms : FieldTerms
+        the field terms at x (the chamber volumes).
+    kx_bound
+        a bound on ``k_t |x_v|`` over the sample.
+    opening
+        x_v >= 0 (which edge each chamber sees).
+    consts : PlantConstants
+        the run's plant constants.
+    Ts
+        sample time, s.
+    extra_rate
+        a further pole magnitude to respect, 1/s.
+    bound : float
+        the largest h lambda.
+    n_max : int
+        the most steps.
+    """
+    c = consts
+    P1, P2 = x[2], x[3]
+    dp1 = jnp.abs(jnp.where(opening, c.Ps - P1, P1 - c.Pr))
+    dp2 = jnp.abs(jnp.where(opening, P2 - c.Pr, c.Ps - P2))
+    dp1 = jnp.maximum(dp1 - Ts * jnp.abs(slope[2]), 0.0)
+    dp2 = jnp.maximum(dp2 - Ts * jnp.abs(slope[3]), 0.0)
+    lam1 = jnp.abs(c.beta_e / terms.V1) * (c.Ct + kx_bound * orifice_slope(dp1, c.pt2))
+    lam2 = jnp.abs(c.beta_e / terms.V2) * (c.Ct + kx_bound * orifice_slope(dp2, c.pt2))
+    lam = jnp.maximum(jnp.maximum(lam1, lam2), extra_rate)
+    need = jnp.ceil(Ts * lam / bound)
+    # a non-finite state (a faulted run) takes one step: its samples are not used any more
+    need = jnp.where(jnp.isnan(need), 1.0, jnp.clip(need, 1.0, float(n_max)))
+    return need.astype(jnp.int32)
+
+
+def rk4_auto(x, base, Ts, n, slope, f, disturbance, rot, one=1.0):
+    """``n`` RK4 steps of ``h = Ts/n`` over one sample (n traced), from x whose first stage
+    ``slope = f(x, d(t))`` is given.
+
+    ``f(x, d)`` is the vector field with the disturbances ``d = (d1, d21, d22)`` at the stage
+    time; their phases are carried from ``base`` (:func:`hydrolift.disturbances.phase_base` at the
+    sample instant) through the stages by the rotations of :func:`auto_rotations` (``rot``).
+
+    Parameters
+    ----------
+    x : tuple
+        the state at the sample instant.
+    base
+        the disturbance phases at the sample instant.
+    Ts
+        sample time, s.
+    n
+        the step count (int32, may be traced).
+    slope : tuple
+        f at (t, x).
+    f
+        the vector field ``f(x, d) -> rates``.
+    disturbance
+        DisturbanceParams.
+    rot
+        auto_rotations.
+    one
+        1.0, traced (the state after each step is divided by it: a fusion boundary, as in
+        :func:`rk4_steps`).
+    """
+    h = Ts / n.astype(float)
+    r = jax.lax.dynamic_index_in_dim(rot, n - 1, axis=2, keepdims=False)  # (3, 4)
+    sinus = components(disturbance)
+
+    def rotate(ph, i, by):
+        S, C = ph
+        cb, sb = r[i, by], r[i, by + 1]
+        return S * cb + C * sb, C * cb - S * sb
+
+    def dist(phases):
+        return tuple(s.offset + s.amplitude * ph[0] for s, ph in zip(sinus, phases))
+
+    def step(x, k1, ph):
+        mid = tuple(rotate(p, i, 0) for i, p in enumerate(ph))
+        end = tuple(rotate(p, i, 2) for i, p in enumerate(ph))
+        dm = dist(mid)
+        k2 = f(tuple(a + 0.5 * h * b for a, b in zip(x, k1)), dm)
+        k3 = f(tuple(a + 0.5 * h * b for a, b in zip(x, k2)), dm)
+        k4 = f(tuple(a + h * b for a, b in zip(x, k3)), dist(end))
+        xn = tuple((a + (h / 6.0) * (b1 + 2.0 * b2 + 2.0 * b3 + b4)) / one for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4))
+        return xn, end
+
+    x1, ph1 = step(x, slope, base)
+
+    def more(i, carry):
+        xi, ph = carry
+        return step(xi, f(xi, dist(ph)), ph)
+
+    xn, _ = jax.lax.fori_loop(1, n, more, (x1, ph1))
+    return xn
+
+
+def rk4_sample_auto(x, t, Ts, args: PlantArgs):
+    """:func:`rk4_sample` with the adaptive step count: ``(x(t + Ts), n)`` (the loop's arithmetic
+    for the paper's actuator, as one function of one sample: for the convergence study's
+    one-sample defect and step counts along a trajectory).
+
+    Parameters
+    ----------
+    x
+        (4,) plant state at t.
+    t : float
+        the sample instant, s.
+    Ts : float
+        sample time, s.
+    args : PlantArgs
+        the held spool opening and the parameters.
+    """
+    consts = plant_constants(args.plant)
+    dist = args.disturbance
+    rot = auto_rotations(dist, Ts, defaults.AUTO_MAX_SUBSTEPS)
+    kx, opening = args.plant.kt * args.x_v, args.x_v >= 0.0
+    base = phase_base(t, dist, polynomial=True)
+
+    def f(xi, d):
+        return field_terms(xi[0], xi[1], xi[2], xi[3], *d, kx, opening, consts)
+
+    xs = tuple(x[i] for i in range(4))
+    d0 = tuple(s.offset + s.amplitude * ph[0] for s, ph in zip(components(dist), base))
+    slope, terms = f(xs, d0)
+    n = substep_count(xs, slope, terms, jnp.abs(kx), opening, consts, Ts)
+    xn = rk4_auto(xs, base, Ts, n, slope, lambda xi, d: f(xi, d)[0], dist, rot, consts.one)
+    return jnp.stack(xn), n

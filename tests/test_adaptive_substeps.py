@@ -1,0 +1,177 @@
+"""The adaptive substep count (``substeps="auto"``, issue 17) against independent references.
+
+* The orifice slope it uses is checked against JAX's derivative of the orifice root.
+* Its pole bound is checked against the spectral radius of the plant's Jacobian (``jax.jacfwd``
+  and ``numpy.linalg.eigvals``) at random states: ``(Ts/n) rho(J) <= bound`` (with 5 % for the
+  off-diagonal coupling the diagonal bound leaves out).
+* The RK4 of the adaptive path, with the step count forced, equals the fixed-count RK4 of
+  :func:`hydrolift.loop.rk4_steps` (a second implementation: rotations carried step by step
+  against a table of stage rotations) to round-off.
+* The convergence study's limits (docs/convergence-study.md): on the stalled arm of the stability
+  sweep up to 40 V the P1 error against RK4 with n = 32 stays within the 5 kPa tolerance; on the
+  sine run it matches solve_ivp; in the closed loop its tracking figures equal n = 32's within
+  the 1e-4 deg tolerance.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import hydrolift as hl
+from hydrolift import defaults
+from hydrolift.disturbances import phase_base, stage_rotations
+from hydrolift.loop import rk4_steps
+from hydrolift.plant import PlantArgs, field_terms, orifice_root, plant_constants, vector_field
+from hydrolift.substeps import auto_rotations, orifice_slope, rk4_auto, substep_count
+
+ROOT = Path(__file__).resolve().parents[1]
+TS = defaults.TS_S
+
+
+def _load_study():
+    name = "hydrolift_convergence_study"
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / "convergence_study.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+cs = _load_study()
+
+
+@pytest.fixture(scope="module")
+def paper():
+    return hl.load_plant_set("paper")
+
+
+def test_orifice_slope_is_the_derivative_of_the_orifice_root():
+    rng = np.random.default_rng(3)
+    dp = np.concatenate([rng.normal(0.0, 3e5, 200), rng.uniform(-2e7, 2e7, 200), [0.0, 1.0, -1.0]])
+    for pt in (1e5, 3e3):
+        got = np.asarray(jax.vmap(lambda d: orifice_slope(d, pt * pt))(jnp.asarray(dp)))
+        want = np.asarray(jax.vmap(jax.grad(lambda d: orifice_root(d, pt * pt)))(jnp.asarray(dp)))
+        np.testing.assert_allclose(got, want, rtol=1e-12)
+        # and a central difference where the root is smooth on the difference's scale
+        h = 1e-3 * pt
+        cd = (np.asarray(orifice_root(jnp.asarray(dp + h), pt * pt)) - np.asarray(orifice_root(jnp.asarray(dp - h), pt * pt))) / (2 * h)
+        np.testing.assert_allclose(got, cd, rtol=1e-5)
+    assert float(orifice_slope(0.0, 0.0)) == np.inf  # the turbulent law's unbounded slope at dp = 0
+
+
+def test_the_substep_count_bounds_the_plants_fastest_pole(paper):
+    """At random states, openings and transition pressures, (Ts/n) rho(J) <= bound (1.05 for the
+    coupling), unless n is capped; and n is 1 where the paper's runs are (|x_v| <= 3 V, drops of
+    at least 1 MPa)."""
+    rng = np.random.default_rng(11)
+    checked = capped = one_step_unstable = 0
+    for i in range(300):
+        pt = [1e5, 1e4, 1e3][i % 3]
+        plant = paper.plant.replace(p_transition=pt)
+        c = plant_constants(plant)
+        q = rng.uniform(0.0, np.radians(60.0 if i % 4 == 0 else 5.0))  # small V1: the large poles
+        P1, P2 = rng.uniform(plant.Pr, plant.Ps, 2)
+        x_v = rng.uniform(-40.0, 40.0)
+        # three in four states near the edge the opening connects a chamber to, where the
+        # laminar pole is (the supply for chamber 1 when x_v >= 0, the return otherwise)
+        edge = abs(rng.normal(0.0, 3 * pt))
+        if i % 4 == 1:
+            P1 = plant.Ps - edge if x_v >= 0 else plant.Pr + edge
+        elif i % 4 == 2:
+            P2 = plant.Pr + edge if x_v >= 0 else plant.Ps - edge
+        elif i % 4 == 3:
+            P1, P2 = (plant.Ps - edge, plant.Pr + edge) if x_v >= 0 else (plant.Pr + edge, plant.Ps - edge)
+        x = jnp.asarray([q, rng.normal(0.0, 0.05), P1, P2])
+        args = PlantArgs(jnp.asarray(x_v), plant, paper.disturbance)
+        J = np.asarray(jax.jacfwd(lambda s: vector_field(0.0, s, args))(x))
+        rho = float(np.max(np.abs(np.linalg.eigvals(J))))
+        xs = tuple(x[j] for j in range(4))
+        rates, terms = field_terms(*xs, 0.0, 0.0, 0.0, plant.kt * x_v, x_v >= 0.0, c)
+        n = int(substep_count(xs, rates, terms, abs(plant.kt * x_v), x_v >= 0.0, c, TS))
+        one_step_unstable += TS * rho > 2.785  # what a fixed n = 1 would meet (the test has teeth)
+        if n == defaults.AUTO_MAX_SUBSTEPS:
+            capped += 1
+            continue
+        checked += 1
+        assert TS / n * rho <= 1.05 * defaults.AUTO_STEP_BOUND, (i, n, rho)
+    assert checked > 200 and one_step_unstable > 30
+    c = plant_constants(paper.plant)
+    for x_v in (-3.0, 0.5, 3.0):
+        xs = (jnp.asarray(0.3), jnp.asarray(0.01), jnp.asarray(1.2e7), jnp.asarray(5e6))
+        rates, terms = field_terms(*xs, 0.0, 0.0, 0.0, paper.plant.kt * x_v, x_v >= 0.0, c)
+        assert int(substep_count(xs, rates, terms, abs(paper.plant.kt * x_v), x_v >= 0.0, c, TS)) == 1
+
+
+@pytest.mark.parametrize("n", [1, 3, 4])
+def test_adaptive_rk4_with_a_forced_count_equals_the_fixed_count_rk4(paper, n):
+    plant, dist = paper.plant, paper.disturbance
+    c = plant_constants(plant)
+    x = (jnp.asarray(0.2), jnp.asarray(0.03), jnp.asarray(1.3e7), jnp.asarray(4e6))
+    t, x_v = 1.2345, 2.5
+    kx, opening = plant.kt * x_v, x_v >= 0.0
+    base = phase_base(t, dist)
+    fixed, slope_f, _ = rk4_steps(x, base, TS, n, kx, opening, c, dist, stage_rotations(dist, TS / n, n))
+
+    def f(xi, d):
+        return field_terms(xi[0], xi[1], xi[2], xi[3], *d, kx, opening, c)[0]
+
+    d0 = tuple(s.offset + s.amplitude * ph[0] for s, ph in zip(hl.disturbances.components(dist), base))
+    slope = f(x, d0)
+    auto = rk4_auto(x, base, TS, jnp.asarray(n, jnp.int32), slope, f, dist, auto_rotations(dist, TS, 8))
+    np.testing.assert_allclose(np.asarray(slope), np.asarray(slope_f), rtol=1e-15)
+    np.testing.assert_allclose(np.asarray(auto), np.asarray(fixed), rtol=2e-14, atol=0)
+
+
+@pytest.fixture(scope="module")
+def stall_sweep():
+    """(x_v, P1 rows by the adaptive count, P1 rows by RK4 with n = 32) on the stalled arm at q = 0."""
+    out = []
+    for xv in (5.0, 10.0, 20.0, 30.0, 40.0):
+        sc = cs.crossing_scenario(1.0e5, q_start=0.0, u_volts=xv + 1.0)
+        auto = np.asarray(cs.simulate_scenario(sc, defaults.AUTO_SUBSTEPS).x)
+        ref = cs.rk4_rows(sc.plant, sc.disturbance, sc.x_v, sc.x0, 32)
+        out.append((xv, auto[:, 2], ref[:, 2]))
+    return out
+
+
+def test_adaptive_count_meets_the_pressure_tolerance_on_the_stalled_arm(stall_sweep):
+    """The sweep where the fixed n = 1 is 7 kPa off at 10 V and n = 4 reaches 1.8 kPa at 40 V: the
+    adaptive count stays within the 5 kPa tolerance at every opening (measured: <= 1.5 kPa)."""
+    for xv, auto, ref in stall_sweep:
+        assert np.all(np.isfinite(auto))
+        assert np.max(np.abs(auto - ref)) <= 5e3, xv
+
+
+def test_adaptive_count_matches_solve_ivp_on_the_sine_run():
+    sc = cs.sine_scenario(cs.N_OPEN)
+    ref = cs.reference_solution(sc.plant, sc.disturbance, sc.x_v, sc.x0)
+    x = np.asarray(cs.simulate_scenario(sc, defaults.AUTO_SUBSTEPS).x)
+    err = np.abs(x - ref).max(axis=0)
+    assert err[0] <= 1e-11  # rad (n = 1 is 4.7e-13 at t = 2 s)
+    assert err[2] <= 0.05  # Pa (n = 1: 2.4e-3 at t = 2 s)
+
+
+def test_closed_loop_tracking_figures_equal_those_of_32_substeps(paper):
+    """Case 2 (the paper's largest openings, -12.5 V at the start), ADRAC, 10 s: max |e|, RMS |e|
+    within 1e-4 deg of RK4 with 32 substeps (the closed loop's round-off sensitivity sets the
+    pressures' floor: docs/convergence-study.md)."""
+    gains = hl.load_gains()
+    n = int(10.0 / TS)
+    ref = hl.case2_reference().evaluate(np.arange(n) * TS)
+    ctrl = hl.adrac(gains, paper.plant, TS)
+    out = {}
+    for sub in (defaults.AUTO_SUBSTEPS, 32):
+        tr = hl.simulate(ctrl, paper.plant, ref, valve=paper.valve, disturbance=paper.disturbance, Ts=TS, substeps=sub)
+        e = np.degrees(np.asarray(tr.x[:, 0]) - ref[:, 0])
+        assert not tr.faulted
+        out[sub] = (np.abs(e).max(), np.sqrt(np.mean(e * e)))
+    np.testing.assert_allclose(out[defaults.AUTO_SUBSTEPS], out[32], rtol=0, atol=1e-4)
