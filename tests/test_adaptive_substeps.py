@@ -175,3 +175,25 @@ def test_closed_loop_tracking_figures_equal_those_of_32_substeps(paper):
         assert not tr.faulted
         out[sub] = (np.abs(e).max(), np.sqrt(np.mean(e * e)))
     np.testing.assert_allclose(out[defaults.AUTO_SUBSTEPS], out[32], rtol=0, atol=1e-4)
+
+
+def test_a_fast_pressure_transient_takes_the_steps_its_accuracy_needs(paper):
+    """One sample of a 20 V opening from rest near q = 0 (LADRC's start of Case 1: P1 moves by
+    3 MPa within the sample, far from any stiff edge, so that the stability bound alone takes one
+    step): the adaptive count's pressure error against 64 steps is within a few times
+    AUTO_PRESSURE_TOL, where one step errs by kPa."""
+    from hydrolift.loop import rk4_sample
+    from hydrolift.substeps import rk4_sample_auto
+
+    worst_auto, worst_one = 0.0, 0.0
+    for q, x_v in ((0.0013, 19.9), (0.02, 20.0), (0.0013, -19.9)):  # small V1: the fastest transients
+        x0 = jnp.asarray(hl.equilibrium_state(q, paper.plant))
+        args = PlantArgs(jnp.asarray(x_v), paper.plant, paper.disturbance)
+        ref = np.asarray(rk4_sample(x0, 0.7, TS, 64, args))
+        auto, n = rk4_sample_auto(x0, 0.7, TS, args)
+        one = np.asarray(rk4_sample(x0, 0.7, TS, 1, args))
+        assert int(n) > 1
+        worst_auto = max(worst_auto, abs(float(auto[2]) - ref[2]), abs(float(auto[3]) - ref[3]))
+        worst_one = max(worst_one, abs(one[2] - ref[2]), abs(one[3] - ref[3]))
+    assert worst_one > 1e3  # the test has teeth
+    assert worst_auto <= 5 * defaults.AUTO_PRESSURE_TOL

@@ -6,7 +6,7 @@ Changing one here changes it everywhere (the reproduction's numbers depend on ``
 
 from __future__ import annotations
 
-__all__ = ["TS_S", "SUBSTEPS", "FIXED_SUBSTEPS", "AUTO_SUBSTEPS", "AUTO_STEP_BOUND", "AUTO_MAX_SUBSTEPS", "FINAL_FRACTION",
+__all__ = ["TS_S", "SUBSTEPS", "FIXED_SUBSTEPS", "AUTO_SUBSTEPS", "AUTO_STEP_BOUND", "AUTO_PRESSURE_TOL", "AUTO_MAX_SUBSTEPS", "FINAL_FRACTION",
            "DEAD_ZONE_WINDOW_S", "SENSITIVITY_WINDOWS_S", "SEED"]
 
 TS_S = 5.0e-4
@@ -28,6 +28,10 @@ the spool opening (docs/convergence-study.md)."""
 AUTO_STEP_BOUND = 1.0
 """Adaptive substeps: the largest ``h |lambda|`` allowed, where lambda bounds the plant's fastest
 pole over the sample (RK4 is stable to 2.785 on the negative real axis: a factor 2.8 of margin)."""
+
+AUTO_PRESSURE_TOL = 10.0
+"""Adaptive substeps: the largest estimated RK4 error of a chamber pressure over one sample, Pa
+(the fast pressure transients, where the stability bound alone would leave kPa errors)."""
 
 AUTO_MAX_SUBSTEPS = 32
 """Adaptive substeps: the most RK4 steps in one sample (the convergence study's reference n)."""

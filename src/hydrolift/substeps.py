@@ -65,8 +65,10 @@ def orifice_slope(dp, pt2):
 
 
 def substep_count(x, slope, terms, kx_bound, opening, consts, Ts, extra_rate=0.0, *,
-                  bound: float = defaults.AUTO_STEP_BOUND, n_max: int = defaults.AUTO_MAX_SUBSTEPS):
-    """RK4 steps for the sample from x: the smallest n with ``(Ts/n) lambda <= bound``, in [1, n_max].
+                  bound: float = defaults.AUTO_STEP_BOUND, n_max: int = defaults.AUTO_MAX_SUBSTEPS,
+                  tol: float = defaults.AUTO_PRESSURE_TOL):
+    """RK4 steps for the sample from x: the smallest n in [1, n_max] that is stable with a margin,
+    ``(Ts/n) lambda <= bound``, and accurate, an estimated pressure error of at most ``tol``.
 
     lambda bounds the fastest pole of eqs. (1)-(6) over the sample: each chamber's pressure pole
     ``beta_e/V_i (Ct + k_t |x_v| r'(dp_i))`` (the diagonal of the Jacobian; the orifice slope
@@ -75,6 +77,13 @@ def substep_count(x, slope, terms, kx_bound, opening, consts, Ts, extra_rate=0.0
     sample at its present rate (``|dp_i| - Ts |Pdot_i|``, at least 0), and ``extra_rate`` (the
     actuator's :meth:`~hydrolift.stages.Actuator.max_rate`). The mechanical and hydraulic-
     mechanical poles (~60 rad/s here) are far below ``bound / Ts``.
+
+    Accuracy: on a pole lambda, one RK4 step of h errs by about ``(h lambda)^5 / 120`` of the
+    distance to the pole's equilibrium, ``|Pdot| / lambda``; n steps over the sample then err by
+    ``(Ts lambda)^5 |Pdot| / (120 lambda n^4)``, which is at most ``tol`` for
+    ``n >= Ts lambda (Ts |Pdot| / (120 tol))^(1/4)``: a chamber whose pressure moves fast (a
+    large opening, LADRC's 20 V at the start of Case 1: 2.9 MPa in one sample) takes more steps
+    even where it is far from stiff.
 
     Parameters
     ----------
@@ -98,6 +107,8 @@ def substep_count(x, slope, terms, kx_bound, opening, consts, Ts, extra_rate=0.0
         the largest h lambda.
     n_max : int
         the most steps.
+    tol : float
+        the largest estimated pressure error over the sample, Pa.
     """
     c = consts
     P1, P2 = x[2], x[3]
@@ -107,8 +118,13 @@ def substep_count(x, slope, terms, kx_bound, opening, consts, Ts, extra_rate=0.0
     dp2 = jnp.maximum(dp2 - Ts * jnp.abs(slope[3]), 0.0)
     lam1 = jnp.abs(c.beta_e / terms.V1) * (c.Ct + kx_bound * orifice_slope(dp1, c.pt2))
     lam2 = jnp.abs(c.beta_e / terms.V2) * (c.Ct + kx_bound * orifice_slope(dp2, c.pt2))
+
+    def accurate(lam, rate):  # Ts lambda (Ts |Pdot| / (120 tol))^(1/4)
+        return Ts * lam * jnp.sqrt(jnp.sqrt(Ts * jnp.abs(rate) / (120.0 * tol)))
+
     lam = jnp.maximum(jnp.maximum(lam1, lam2), extra_rate)
-    need = jnp.ceil(Ts * lam / bound)
+    need = jnp.maximum(Ts * lam / bound, jnp.maximum(accurate(lam1, slope[2]), accurate(lam2, slope[3])))
+    need = jnp.ceil(need)
     # a non-finite state (a faulted run) takes one step: its samples are not used any more
     need = jnp.where(jnp.isnan(need), 1.0, jnp.clip(need, 1.0, float(n_max)))
     return need.astype(jnp.int32)
