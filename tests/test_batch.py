@@ -167,13 +167,12 @@ def test_decimated_trajectories_are_every_kth_row():
 
 def test_no_recompilation_when_gains_parameters_reference_or_controller_change(caplog):
     """One compilation serves ADRAC, ADRC, AC, other gains, other plants and another reference
-    of the same length: after the first call, jax.log_compiles reports no compilation at all,
-    the jitted batch function's cache keeps one entry and no new one is traced. A call with a new
+    of the same length: after the first call, jax.log_compiles reports no compilation at all and
+    no new batch function is traced (the C++ cache size of the jitted function is not used: in the
+    full suite it was measured to report 0 entries after calls that did not recompile). A call with a new
     sample count, in the same log capture, does log its compilation (the positive control)."""
     plants = perturbed_plants(PS.plant, 2, seed=1)
     run_batch(CTRLS[0], plants, REF, PS.valve, PS.disturbance, Ts=TS)
-    fn = _batch_function((None, 0, None, None, None, None, None, None, None), hl.defaults.SUBSTEPS, None, 0.25, 1, True)  # 2 runs: one device
-    assert fn._cache_size() == 1
     traced = _batch_function.cache_info().currsize
     other_gains = GAINS.replace(k1=150.0, k2=40.0, Gamma=(2e-4, 5.0, 1e-3, 1e-9, 1e6, 1e-7))
     variants = [
@@ -189,7 +188,7 @@ def test_no_recompilation_when_gains_parameters_reference_or_controller_change(c
             res = run_batch(ctrl, p, ref, PS.valve, PS.disturbance, Ts=TS)
             assert np.all(np.isfinite(res.metrics["rms_error_deg"]))
         compiled = [r.getMessage() for r in caplog.records if "ompil" in r.getMessage()]
-        cache_size, traced_after = fn._cache_size(), _batch_function.cache_info().currsize
+        traced_after = _batch_function.cache_info().currsize
         # positive control: the same capture does see a compilation (a new sample count compiles),
         # so an empty list above means no compilation, not a log text that changed
         caplog.clear()
@@ -197,19 +196,29 @@ def test_no_recompilation_when_gains_parameters_reference_or_controller_change(c
         control = [r.getMessage() for r in caplog.records if "ompil" in r.getMessage()]
     assert compiled == []
     assert control, "jax.log_compiles logged nothing for a call that compiles"
-    assert cache_size == 1
     assert traced_after == traced
 
 
-def test_simulate_does_not_recompile_across_controllers_and_gains():
-    """``simulate`` with ADRAC, then ADRC, AC and other gains: one entry in the jit cache."""
-    from hydrolift.simulate import run_function_cache_size
+def test_simulate_does_not_recompile_across_controllers_and_gains(caplog):
+    """``simulate`` with ADRAC, then ADRC, AC and other gains: after the first call,
+    jax.log_compiles reports no compilation; a new sample count does (the positive control).
 
+    Counted from the compilation log, not from the jit function's C++ cache size: in the full
+    suite that cache was measured to report 0 entries after calls that did not recompile."""
     ref = REF[:400]
-    before = run_function_cache_size()
-    for ctrl in CTRLS + [hl.adrac(GAINS.replace(k3=20.0), PS.plant, TS)]:
-        hl.simulate(ctrl, PS.plant.replace(m=PS.plant.m * 1.1), ref, valve=PS.valve, disturbance=PS.disturbance, Ts=TS)
-    assert run_function_cache_size() == before + 1
+    runs = [(ctrl, ref) for ctrl in CTRLS + [hl.adrac(GAINS.replace(k3=20.0), PS.plant, TS)]]
+    plant = PS.plant.replace(m=PS.plant.m * 1.1)
+    hl.simulate(runs[0][0], plant, ref, valve=PS.valve, disturbance=PS.disturbance, Ts=TS)
+    with caplog.at_level(logging.DEBUG), jax.log_compiles(True):
+        caplog.clear()
+        for ctrl, r in runs:
+            hl.simulate(ctrl, plant, r, valve=PS.valve, disturbance=PS.disturbance, Ts=TS)
+        compiled = [m.getMessage() for m in caplog.records if "ompil" in m.getMessage() and "_run_impl" in m.getMessage()]
+        caplog.clear()
+        hl.simulate(runs[0][0], plant, REF[:321], valve=PS.valve, disturbance=PS.disturbance, Ts=TS)
+        control = [m.getMessage() for m in caplog.records if "ompil" in m.getMessage() and "_run_impl" in m.getMessage()]
+    assert compiled == []
+    assert control, "jax.log_compiles logged no compilation of the run for a call that compiles"
 
 
 def test_perturbed_plants_are_seeded_and_within_the_spread():
