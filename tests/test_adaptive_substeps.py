@@ -26,7 +26,7 @@ import pytest
 
 import hydrolift as hl
 from hydrolift import defaults
-from hydrolift.disturbances import phase_base, stage_rotations
+from hydrolift.disturbances import at_phases, phase_base, stage_rotations
 from hydrolift.loop import rk4_steps
 from hydrolift.plant import PlantArgs, field_terms, orifice_root, plant_constants, vector_field
 from hydrolift.substeps import auto_rotations, orifice_slope, rk4_auto, substep_count
@@ -124,7 +124,7 @@ def test_adaptive_rk4_with_a_forced_count_equals_the_fixed_count_rk4(paper, n):
     def f(xi, d):
         return field_terms(xi[0], xi[1], xi[2], xi[3], *d, kx, opening, c)[0]
 
-    d0 = tuple(s.offset + s.amplitude * ph[0] for s, ph in zip(hl.disturbances.components(dist), base))
+    d0 = at_phases(base, dist)
     slope = f(x, d0)
     auto = rk4_auto(x, base, TS, jnp.asarray(n, jnp.int32), slope, f, dist, auto_rotations(dist, TS, 8))
     np.testing.assert_allclose(np.asarray(slope), np.asarray(slope_f), rtol=1e-15)

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 
 from .trig import sincos
 
-__all__ = ["Disturbances", "Sinusoid", "components", "disturbances", "phase_base", "stage_rotations", "at_stage"]
+__all__ = ["Disturbances", "Sinusoid", "components", "disturbances", "phase_base", "at_phases", "stage_rotations", "at_stage"]
 
 
 class Disturbances(NamedTuple):
@@ -87,6 +87,20 @@ def phase_base(t, d, *, polynomial: bool = False):
         else:
             out.append((jnp.sin(arg), jnp.cos(arg)))
     return tuple(out)
+
+
+def at_phases(phases, d) -> tuple:
+    """The disturbances ``(d1, d21, d22)`` from their phases ``((sin, cos), ...)`` at one instant
+    (:func:`phase_base`, or phases carried to an RK4 stage by rotations: :mod:`hydrolift.substeps`).
+
+    Parameters
+    ----------
+    phases
+        ``(sin, cos)`` of each sinusoid's phase.
+    d
+        DisturbanceParams.
+    """
+    return tuple(s.offset + s.amplitude * ph[0] for s, ph in zip(components(d), phases))
 
 
 def stage_rotations(d, h, substeps: int):

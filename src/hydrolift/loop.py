@@ -26,7 +26,7 @@ import numpy as np
 
 from . import defaults
 from .controllers.base import parameter_bounds
-from .disturbances import at_stage, components, phase_base, stage_rotations
+from .disturbances import at_phases, at_stage, phase_base, stage_rotations
 from .geometry import arm_geometry, gravity_cosine
 from .params import PlantParams
 from .plant import PlantArgs, PlantConstants, equilibrium_state, field_terms, plant_constants
@@ -388,8 +388,7 @@ def run_loop(controller, plant, sensors, actuator, disturbance, limits, referenc
         """The plant (and the actuator's continuous states) over one sample by :func:`rk4_auto`,
         the step count from :func:`substep_count` at the sample's start (1 once the run has
         faulted: ``live`` False). ``held``: the opening x_v, or the actuator's drive."""
-        sinus = components(disturbance)
-        d0 = tuple(sn.offset + sn.amplitude * ph[0] for sn, ph in zip(sinus, base))
+        d0 = at_phases(base, disturbance)
         if actuated:
             def f_full(xi, d):
                 xai = tuple(xi[4:])

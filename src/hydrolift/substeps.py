@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from . import defaults
-from .disturbances import components, phase_base
+from .disturbances import at_phases, components, phase_base
 from .plant import PlantArgs, field_terms, plant_constants
 
 __all__ = ["auto_rotations", "orifice_slope", "substep_count", "rk4_auto", "rk4_sample_auto"]
@@ -162,7 +162,6 @@ def rk4_auto(x, base, Ts, n, slope, f, disturbance, rot, one=1.0):
     """
     h = Ts / n.astype(float)
     r = jax.lax.dynamic_index_in_dim(rot, n - 1, axis=2, keepdims=False)  # (3, 4)
-    sinus = components(disturbance)
 
     def rotate(ph, i, by):
         S, C = ph
@@ -170,7 +169,7 @@ def rk4_auto(x, base, Ts, n, slope, f, disturbance, rot, one=1.0):
         return S * cb + C * sb, C * cb - S * sb
 
     def dist(phases):
-        return tuple(s.offset + s.amplitude * ph[0] for s, ph in zip(sinus, phases))
+        return at_phases(phases, disturbance)
 
     def step(x, k1, ph):
         mid = tuple(rotate(p, i, 0) for i, p in enumerate(ph))
@@ -218,7 +217,7 @@ def rk4_sample_auto(x, t, Ts, args: PlantArgs):
         return field_terms(xi[0], xi[1], xi[2], xi[3], *d, kx, opening, consts)
 
     xs = tuple(x[i] for i in range(4))
-    d0 = tuple(s.offset + s.amplitude * ph[0] for s, ph in zip(components(dist), base))
+    d0 = at_phases(base, dist)
     slope, terms = f(xs, d0)
     n = substep_count(xs, slope, terms, jnp.abs(kx), opening, consts, Ts)
     xn = rk4_auto(xs, base, Ts, n, slope, lambda xi, d: f(xi, d)[0], dist, rot, consts.one)
