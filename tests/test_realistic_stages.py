@@ -15,7 +15,7 @@ from hydrolift.actuators import ActuatorSpec, ValveActuator
 from hydrolift.cli import run as cli_run
 from hydrolift.config import load_plant_set
 from hydrolift.errors import ConfigError
-from hydrolift.sensors import MAX_DELAY_SAMPLES, MeasuredSensors, SensorSpec
+from hydrolift.sensors import MAX_DELAY_SAMPLES, NOISE_BLOCK, MeasuredSensors, SensorSpec
 from hydrolift.simulate import run_function_cache_size
 from hydrolift.valve import dead_zone
 
@@ -111,6 +111,19 @@ def test_noise_mean_and_std():
         assert abs(np.mean(e[:, c])) < 5 * std[c] / math.sqrt(n)
         assert abs(np.std(e[:, c]) / std[c] - 1) < 5 / math.sqrt(2 * n)
     assert abs(np.corrcoef(e[:, 1], e[:, 2])[0, 1]) < 5 / math.sqrt(n)  # independent channels
+
+
+def test_noise_is_the_documented_block_stream():
+    """Sample k of channel c is std_c times element 4 (k mod 64) + c of
+    normal(fold_in(key, k // 64), (256,), float32): the stream written out apart, over three blocks."""
+    n = 3 * NOISE_BLOCK + 5
+    std = (1e-4, 2e-3, 3e4, 5e3)
+    key = jax.random.PRNGKey(3)
+    x = np.array([0.3, 0.01, 1.2e7, 8e6])
+    y = _scan(MeasuredSensors(Ts=TS, noise_std=std), key, np.tile(x, (n, 1)))
+    want = np.concatenate([np.asarray(jax.random.normal(jax.random.fold_in(key, j), (4 * NOISE_BLOCK,), jnp.float32),
+                                      dtype=float) for j in range(4)])[: 4 * n].reshape(n, 4)
+    np.testing.assert_allclose(y - x, want * np.array(std), rtol=1e-9, atol=0)
 
 
 def test_quantisation_lattice_and_rounding():

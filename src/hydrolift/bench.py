@@ -51,6 +51,7 @@ BENCHMARK_KEYS = (
     "realistic_batch_size",
     "realistic_batch_run_s",
     "realistic_batch_realtime_factor",
+    "realistic_batch_cost_ratio",
     "load_average_start",
     "load_average_end",
     "single_run_spread",
@@ -96,10 +97,12 @@ def run_benchmark(batch_sizes: Sequence[int] = (1, 16, 256), repeats: int = 5, d
         which includes the largest batch), ``controllers`` (the names ADRAC, ADRC, AC),
         ``controllers_batch_s`` (median of the three in one batched call),
         ``controllers_singles_s`` (median of the three single runs one after another),
-        ``realistic_single_run_s`` (the single run with the ``realistic`` stages, median),
+        ``realistic_single_run_s`` (the single run with the ``realistic`` stages, median, timed
+        in the same rounds as ``single_run_s``),
         ``realistic_cost_ratio`` (its ratio to ``single_run_s``), ``realistic_batch_size`` (the
         largest batch size), ``realistic_batch_run_s`` and ``realistic_batch_realtime_factor``
-        (that batch with the realistic stages, one key per run), the 1-minute load averages
+        (that batch with the realistic stages, one key per run), ``realistic_batch_cost_ratio``
+        (its time over the ideal batch's of the same size), the 1-minute load averages
         at the start and at the end, ``single_run_spread`` (max / min of the timed single runs),
         and the same single run with the fixed step count of the reproduction
         (``fixed_substeps``, :data:`hydrolift.defaults.FIXED_SUBSTEPS`): ``fixed_single_run_s``
@@ -136,11 +139,22 @@ def run_benchmark(batch_sizes: Sequence[int] = (1, 16, 256), repeats: int = 5, d
     compile_s = time.perf_counter() - t0
     fixed = hl.defaults.FIXED_SUBSTEPS
     single(fixed)  # compiles
-    times, times_fixed = [], []
-    for _ in range(repeats):  # alternately: old and new in one measurement
+    # the realistic stages (issue 10): the same run, timed in the same rounds as the ideal one
+    rs_sensors, rs_actuator = hl.load_plant_set("realistic").stages(Ts)
+
+    def real_single():
+        tr = hl.simulate(ctrl, ps.plant, reference, disturbance=ps.disturbance, Ts=Ts, sensors=rs_sensors,
+                         actuator=rs_actuator, seed=seed)
+        jax.block_until_ready(tr.x)
+
+    real_single()  # compiles
+    times, times_fixed, times_real = [], [], []
+    for _ in range(repeats):  # alternately: what is compared is measured in the same rounds
         times += _timed(single, 1)
         times_fixed += _timed(lambda: single(fixed), 1)
+        times_real += _timed(real_single, 1)
     single_run_s = float(np.median(times))
+    real_single_s = float(np.median(times_real))
 
     batch_run_s, batch_rt = [], []
     for b in batch_sizes:
@@ -171,16 +185,7 @@ def run_benchmark(batch_sizes: Sequence[int] = (1, 16, 256), repeats: int = 5, d
         fn()  # compiles (the singles share the single run's compilation)
         trio_s[name] = float(np.median(_timed(fn, repeats)))
 
-    # the realistic stages (issue 10): the same run, and the largest batch with a key per run
-    rs_sensors, rs_actuator = hl.load_plant_set("realistic").stages(Ts)
-
-    def real_single():
-        tr = hl.simulate(ctrl, ps.plant, reference, disturbance=ps.disturbance, Ts=Ts, sensors=rs_sensors,
-                         actuator=rs_actuator, seed=seed)
-        jax.block_until_ready(tr.x)
-
-    real_single()  # compiles
-    real_single_s = float(np.median(_timed(real_single, repeats)))
+    # the largest batch with the realistic stages and a key per run
     b_real = max(int(b) for b in batch_sizes)
     plants_real = perturbed_plants(ps.plant, b_real, seed=seed)
     keys = jax.random.split(jax.random.PRNGKey(seed), b_real)
@@ -212,6 +217,7 @@ def run_benchmark(batch_sizes: Sequence[int] = (1, 16, 256), repeats: int = 5, d
         "realistic_batch_size": b_real,
         "realistic_batch_run_s": real_batch_s,
         "realistic_batch_realtime_factor": b_real * n * Ts / real_batch_s,
+        "realistic_batch_cost_ratio": real_batch_s / batch_run_s[[int(b) for b in batch_sizes].index(b_real)],
         "load_average_start": load_start,
         "load_average_end": os.getloadavg()[0],
         "single_run_spread": float(np.max(times) / np.min(times)),
@@ -270,7 +276,8 @@ def format_table(result: dict[str, Any]) -> str:
         f"{'realistic stages, single run':34s} {result['realistic_single_run_s']:9.3f} s   "
         f"({result['realistic_cost_ratio']:.2f}x the ideal loop)",
         f"{'realistic stages, batch of ' + str(result['realistic_batch_size']):34s} {result['realistic_batch_run_s']:9.3f} s   "
-        f"(real-time factor {result['realistic_batch_realtime_factor']:.1f}x)",
+        f"(real-time factor {result['realistic_batch_realtime_factor']:.1f}x, "
+        f"{result['realistic_batch_cost_ratio']:.2f}x the ideal batch)",
         "",
         f"{'peak resident memory':34s} {result['peak_rss_MB']:9.1f} MB",
     ]

@@ -17,8 +17,15 @@ The angle's lattice step is ``2 pi / counts_per_rev`` (an encoder); a pressure A
 
 :class:`MeasuredSensors` is a pytree of numbers (every one traced: a new noise level, step or
 delay does not recompile; runs with different settings stack into a batch); its state carries
-the PRNG key, split once per sample, so the same key gives the same run bit for bit. Delays are
-limited to :data:`MAX_DELAY_SAMPLES` (the ring buffer has a fixed length).
+the run's PRNG key and a sample counter. The normals come in blocks of :data:`NOISE_BLOCK`
+samples: block j is ``normal(fold_in(key, j), (NOISE_BLOCK * 4,))``, drawn under a ``cond`` on the
+block's first sample, and sample k reads row ``k mod NOISE_BLOCK``. The same key gives the same
+run bit for bit. Drawing one block instead of splitting the key and drawing four normals per
+sample cuts the noise's cost about fourfold (the threefry hash and the inverse error function do
+not amortise over four values; docs/performance.md). The normals are drawn in single precision
+(24-bit mantissa, tails to ``sqrt(2) erfinv(1 - 2^-23)`` = 5.3 sigma: a probability of 1e-7 per
+value beyond), then used in float64: well below the resolution of any sensor's noise model.
+Delays are limited to :data:`MAX_DELAY_SAMPLES` (the ring buffer has a fixed length).
 
 :class:`SensorSpec` is the ``[sensors]`` table of a plant set (docs/configuration.md); its
 defaults are the paper's :class:`~hydrolift.stages.IdealSensors`.
@@ -39,10 +46,14 @@ from .errors import ConfigError
 from .params import from_mapping, param, pytree_dataclass
 from .stages import IdealSensors, Sensors
 
-__all__ = ["MeasuredSensors", "MeasuredSensorsState", "SensorSpec", "MAX_DELAY_SAMPLES", "CHANNELS", "quantise"]
+__all__ = ["MeasuredSensors", "MeasuredSensorsState", "SensorSpec", "MAX_DELAY_SAMPLES", "NOISE_BLOCK", "CHANNELS",
+           "quantise", "noise_block"]
 
 MAX_DELAY_SAMPLES = 8
 """Longest sensor delay, in samples (the length of the ring buffer, minus one)."""
+
+NOISE_BLOCK = 64
+"""Samples of noise drawn at once (a block of ``NOISE_BLOCK x 4`` normals in the sensors' state)."""
 
 CHANNELS = ("angle", "velocity", "P1", "P2")
 """The measured channels, in the order of the state ``(q, qdot, P1, P2)``."""
@@ -55,9 +66,19 @@ def quantise(y, step, origin):
     return jnp.where(ok, origin + jnp.round((y - origin) / s) * s, y)
 
 
+def noise_block(key, j):
+    """Block ``j`` of the standard normal noise of the run whose PRNG key is ``key``,
+    ``(NOISE_BLOCK, 4)``: sample ``j NOISE_BLOCK + i`` of channel c is row i, column c (drawn in
+    single precision, returned in float64)."""
+    z = jax.random.normal(jax.random.fold_in(key, j), (NOISE_BLOCK * 4,), dtype=jnp.float32)
+    return z.astype(float).reshape(NOISE_BLOCK, 4)
+
+
 class MeasuredSensorsState(NamedTuple):
-    key: Any  # the PRNG key of the next sample's noise
-    buffer: Any  # (MAX_DELAY_SAMPLES + 1, 4): the processed measurements of the last samples, newest first
+    key: Any  # the run's PRNG key (constant)
+    count: Any  # the sample number, int32 (not batched: the block is drawn under a cond on it)
+    noise: Any  # (NOISE_BLOCK, 4): the normals of the current block
+    buffer: Any  # (MAX_DELAY_SAMPLES + 1, 4): the processed measurements of the last samples, sample k at row k mod L
     q_prev: Any  # the (delayed) measured angle of the previous sample, for the backward difference
     v_filt: Any  # the filtered velocity of the previous sample
 
@@ -111,22 +132,28 @@ class MeasuredSensors(Sensors):
         x0 = jnp.asarray(x0, dtype=float)
         y0 = self._process(x0, jnp.zeros(4))
         buf = jnp.broadcast_to(y0, (MAX_DELAY_SAMPLES + 1, 4)) + jnp.zeros((MAX_DELAY_SAMPLES + 1, 4))
-        return MeasuredSensorsState(jnp.asarray(key), buf, y0[0], x0[1])
+        return MeasuredSensorsState(jnp.asarray(key), jnp.zeros((), jnp.int32), jnp.zeros((NOISE_BLOCK, 4)), buf, y0[0],
+                                    x0[1])
 
     def step(self, state, t, x):
-        key, sub = jax.random.split(state.key)
-        y = self._process(x, jax.random.normal(sub, (4,), dtype=float))
-        buf = jnp.concatenate([y[None, :], state.buffer[:-1]], axis=0)
-        # row d_c of channel c (a one-hot sum: no gather or dynamic slice in the loop kernel)
-        rows = jnp.arange(MAX_DELAY_SAMPLES + 1, dtype=float)[:, None]
-        yd = jnp.sum(jnp.where(rows == self._vec("delay")[None, :], buf, 0.0), axis=0)
+        i = state.count % NOISE_BLOCK
+        noise = jax.lax.cond(i == 0, lambda: noise_block(state.key, state.count // NOISE_BLOCK), lambda: state.noise)
+        y = self._process(x, jax.lax.dynamic_index_in_dim(noise, i, keepdims=False))
+        # a ring buffer: this sample's reading is written in place at row k mod L, channel c is
+        # read at row (k - d_c) mod L. Measured (docs/performance.md): this in-place write and a
+        # gather cost half of shifting the buffer and reading it by a one-hot sum, in a batch.
+        L = MAX_DELAY_SAMPLES + 1
+        pos = state.count % L
+        buf = jax.lax.dynamic_update_index_in_dim(state.buffer, y, pos, axis=0)
+        read = jnp.mod(pos - self._vec("delay").astype(jnp.int32), L)
+        yd = buf[read, jnp.arange(4)]
         raw = (yd[0] - state.q_prev) / self.Ts
         tau = self.velocity_filter_tau
         a = jnp.where(tau > 0, 1.0 - jnp.exp(-self.Ts / jnp.where(tau > 0, tau, 1.0)), 1.0)
         v = state.v_filt + a * (raw - state.v_filt)
         dq = jnp.where(self.velocity_from_angle != 0, v, yd[1])
         out = jnp.stack([yd[0], dq, yd[2], yd[3]])
-        return out, MeasuredSensorsState(key, buf, yd[0], v), {"y": out}
+        return out, MeasuredSensorsState(state.key, state.count + 1, noise, buf, yd[0], v), {"y": out}
 
 
 def _whole(value, name: str, *, low: int, high: int | None, what: str) -> int:
