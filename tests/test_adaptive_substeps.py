@@ -15,15 +15,12 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import convergence_study_module
 import hydrolift as hl
 from hydrolift import defaults
 from hydrolift.disturbances import at_phases, phase_base, stage_rotations
@@ -31,22 +28,10 @@ from hydrolift.loop import rk4_steps
 from hydrolift.plant import PlantArgs, field_terms, orifice_root, plant_constants, vector_field
 from hydrolift.substeps import auto_rotations, orifice_slope, rk4_auto, substep_count
 
-ROOT = Path(__file__).resolve().parents[1]
 TS = defaults.TS_S
 
 
-def _load_study():
-    name = "hydrolift_convergence_study"
-    if name in sys.modules:
-        return sys.modules[name]
-    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / "convergence_study.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-cs = _load_study()
+cs = convergence_study_module.load()
 
 
 @pytest.fixture(scope="module")

@@ -221,7 +221,7 @@ def test_baselines_are_adrac_with_other_parameters():
 def test_case1_closed_loop_is_bounded_and_estimates_stay_in_bounds(case1_study):
     """ADRAC on Case 1 (the session's full-length run of conftest.py): no fault, the state and u
     finite, max |z1| = 0.0031140 deg (docs/claims.md: 0.003114; tests/test_headline.py holds it to
-    1e-8, here to the 5 digits the documents print), |u| at most 6.982 V (the documented max|u|),
+    1e-8, here to the 5 digits the documents print), |u| at most 6.982 V (the documented max|u|, to 0.03 V),
     theta_hat inside [theta_min, theta_max] at every sample."""
     r = case1_study["adrac"]
     s = r.series
@@ -229,7 +229,10 @@ def test_case1_closed_loop_is_bounded_and_estimates_stay_in_bounds(case1_study):
     assert all(np.all(np.isfinite(s[k])) for k in ("q", "dq", "P1", "P2", "u"))
     err = np.degrees(np.abs(s["q"] - s["q_ref"]))
     assert err.max() == pytest.approx(0.0031140, abs=5e-8)
-    assert np.abs(s["u"]).max() == pytest.approx(6.982, abs=5e-4)
+    # max|u| is a peak of the theta_hat_6 bursts, whose timing follows the rounding of the host's
+    # instruction set: 6.982 on the reference machine, 6.977 and 6.966 on an AMD Zen 1 with XLA's
+    # AVX2 and AVX code (tests/test_headline.py); the bound holds on both
+    assert np.abs(s["u"]).max() == pytest.approx(6.982, abs=0.03)
     th = np.column_stack([s[f"theta_hat_{i}"] for i in range(1, 7)])
     assert np.all(th >= LO) and np.all(th <= HI)
 

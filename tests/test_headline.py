@@ -10,6 +10,24 @@ them regenerates the reference file and updates README.md and docs/claims.md tog
 
 Why 1e-8 and not tighter: on another machine or XLA build the closed loop amplifies round-off
 (docs/performance.md); the statistics move by about 1e-9 relative between builds of the same code.
+
+On a CPU whose arithmetic differs from the reference's, the tolerances are wider. XLA:CPU compiles
+for the host's instruction set, and the rounding of the result changes with it. Case 1's
+projection events (theta_hat_6 hitting its bounds, the 1-3 V bursts of u) then fall on other
+samples. Measured on 2026-12-18 on an AMD EPYC of family 23 (Zen 1, AVX2, no AVX-512), with the
+code unchanged (2980132 and later give identical files there), against this reference, with XLA's
+default ISA and with ``--xla_cpu_max_isa=AVX``:
+
+- max|u| of Case 1 ADRAC moved 7.8e-4 and 2.3e-3 relative;
+- the dead-zone analysis's control_p95_ratio moved 7e-3;
+- Case 1 ADRAC's mean |e| moved 4e-5;
+- theta_final moved 7e-6 and theta_rel_error 3e-6;
+- everything else moved 1e-6 or less. Case 2 did not move beyond 1e-9. No verdict changed.
+
+Which tolerance applies is decided by the most sensitive number: if max|u| of Case 1 ADRAC equals
+the reference's to 1e-12, the arithmetic is the reference's and every number is held to 1e-8.
+Otherwise each number is held to :data:`CROSS_MACHINE_RTOL`, about ten times the spread measured.
+The verdicts and the counts are exact either way.
 """
 
 from __future__ import annotations
@@ -28,29 +46,54 @@ ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = json.loads((ROOT / "tests" / "data" / "reproduction-reference.json").read_text())
 RTOL = 1e-8
 CONTROLLERS = ("adrac", "adrc", "ac")
+CROSS_MACHINE_RTOL = {"max_abs_u_V": 2e-2, "control_p95_ratio": 5e-2, "mean_abs_error_deg": 4e-4, "theta_final": 1e-4,
+                      "theta_rel_error": 3e-5, None: 1e-5}
+"""Relative tolerances on a CPU whose arithmetic is not the reference's, by the last key of a
+number's path (None: every other number): about ten times the spread measured (module docstring)."""
 
 
-def _close(got, expected, path=""):
-    """Recursive comparison: floats to RTOL relative, everything else exactly (ints, strings,
-    booleans, None, list lengths and dict keys)."""
+@pytest.fixture(scope="module")
+def same_arithmetic(case1_study):
+    """True when this machine reproduces the reference's most sensitive number (max|u| of Case 1
+    ADRAC) to 1e-12: its arithmetic is then the reference's, and 1e-8 applies everywhere."""
+    got = float(case1_study["adrac"].metrics["max_abs_u_V"])
+    return got == pytest.approx(float(REFERENCE["runs"]["case1/adrac"]["max_abs_u_V"]), rel=1e-12, abs=0.0)
+
+
+def _rtol(path: str, same: bool) -> float:
+    if same:
+        return RTOL
+    keys = re.findall(r"[A-Za-z_]\w*", path)
+    for k in reversed(keys):
+        if k in CROSS_MACHINE_RTOL:
+            return CROSS_MACHINE_RTOL[k]
+    return CROSS_MACHINE_RTOL[None]
+
+
+def _close(got, expected, path="", same=True):
+    """Recursive comparison: floats to RTOL relative (or to the cross-machine tolerance of their
+    key when ``same`` is False), everything else exactly (ints, strings, booleans, None, list
+    lengths and dict keys)."""
     if isinstance(expected, dict):
         assert isinstance(got, dict) and set(got) == set(expected), (path, sorted(set(got) ^ set(expected)))
         for k in expected:
-            _close(got[k], expected[k], f"{path}.{k}")
+            _close(got[k], expected[k], f"{path}.{k}", same)
     elif isinstance(expected, list):
         assert isinstance(got, (list, tuple)) and len(got) == len(expected), (path, got, expected)
         for i, (g, e) in enumerate(zip(got, expected)):
-            _close(g, e, f"{path}[{i}]")
+            _close(g, e, f"{path}[{i}]", same)
     elif isinstance(expected, float) and not isinstance(expected, bool):
-        assert isinstance(got, (int, float)) and got == pytest.approx(expected, rel=RTOL, abs=0.0), (path, got, expected)
+        rtol = _rtol(path, same)
+        assert isinstance(got, (int, float)) and got == pytest.approx(expected, rel=rtol, abs=0.0), (path, got, expected)
     else:
         assert got == expected, (path, got, expected)
 
 
-def _csv_cell_close(got: str, expected: str, path: str):
-    """metrics.csv cells: numbers with a '.' or an exponent to RTOL, the rest as text."""
+def _csv_cell_close(got: str, expected: str, path: str, same: bool = True):
+    """metrics.csv cells: numbers with a '.' or an exponent to RTOL (or the cross-machine
+    tolerance), the rest as text."""
     if re.fullmatch(r"-?\d+\.\d*(e-?\d+)?|-?\d+e-?\d+", expected):
-        assert float(got) == pytest.approx(float(expected), rel=RTOL, abs=0.0), (path, got, expected)
+        assert float(got) == pytest.approx(float(expected), rel=_rtol(path, same), abs=0.0), (path, got, expected)
     else:
         assert got == expected, (path, got, expected)
 
@@ -61,7 +104,7 @@ def studies(case1_study, case2_study):
 
 
 @pytest.mark.parametrize("case", ["case1", "case2"])
-def test_statistics_equal_the_reference(studies, case):
+def test_statistics_equal_the_reference(studies, case, same_arithmetic):
     """Every column of metrics.csv (the statistics, max|u|, the dead-zone numbers, counts exactly),
     theta_final, theta_rel_error and the dead-zone analysis (episode by episode) of the three runs,
     to 1e-8 relative."""
@@ -71,15 +114,15 @@ def test_statistics_equal_the_reference(studies, case):
         got_row = {k: ("" if v is None else str(v).lower() if isinstance(v, bool) else str(v)) for k, v in rows[c].items()}
         assert list(got_row) == REFERENCE["metrics_csv_columns"]
         for col in REFERENCE["metrics_csv_columns"]:
-            _csv_cell_close(got_row[col], expected[col], f"{case}/{c}/{col}")
+            _csv_cell_close(got_row[col], expected[col], f"{case}/{c}/{col}", same_arithmetic)
         m = studies[case][c].metrics
-        _close(m["theta_final"], expected["theta_final"], f"{case}/{c}/theta_final")
-        _close(m["theta_rel_error"], expected["theta_rel_error"], f"{case}/{c}/theta_rel_error")
+        _close(m["theta_final"], expected["theta_final"], f"{case}/{c}/theta_final", same_arithmetic)
+        _close(m["theta_rel_error"], expected["theta_rel_error"], f"{case}/{c}/theta_rel_error", same_arithmetic)
         dz = {k: v for k, v in m["dead_zone_error_jump"].items() if k != "first_crossings_s"}
-        _close(dz, expected["dead_zone_error_jump"], f"{case}/{c}/dead_zone_error_jump")
+        _close(dz, expected["dead_zone_error_jump"], f"{case}/{c}/dead_zone_error_jump", same_arithmetic)
 
 
-def test_claims_verdicts_and_numbers_equal_the_reference(studies):
+def test_claims_verdicts_and_numbers_equal_the_reference(studies, same_arithmetic):
     """check_claims on the six runs (as `reproduce` calls it): the same ten claims, verdicts
     exactly, every number to 1e-8; and the verdicts are those README.md and docs/claims.md state
     (order CONFIRMED on max, mean and RMS in both cases; the dead-zone jump FAILED in Case 1 and
@@ -88,7 +131,9 @@ def test_claims_verdicts_and_numbers_equal_the_reference(studies):
     metrics = {case: {c: studies[case][c].metrics for c in CONTROLLERS} for case in ("case1", "case2")}
     claims = check_claims(metrics)
     got = [{k: c[k] for k in ("claim", "id", "case", "verdict", "numbers")} for c in claims]
-    _close(got, REFERENCE["claims"], "claims")
+    assert len(got) == len(REFERENCE["claims"])
+    for g, e in zip(got, REFERENCE["claims"]):  # the claim's id in the path: its numbers' tolerance
+        _close(g, e, f"claims.{e['id']}", same_arithmetic)
     verdicts = {(c["case"], c["id"]): c["verdict"] for c in claims}
     for case in ("case1", "case2"):
         for m in ("max_abs_error_deg", "mean_abs_error_deg", "rms_error_deg"):

@@ -14,35 +14,20 @@ nothing. Fixtures are session-scoped.
 
 from __future__ import annotations
 
-import importlib.util
 import sys
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import convergence_study_module
 import hydrolift
 from hydrolift.params import stack
 from hydrolift.plant import PlantArgs, vector_field
 from hydrolift.simulate import FLAGS, Limits
 
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _load_study():
-    name = "hydrolift_convergence_study"
-    if name in sys.modules:
-        return sys.modules[name]
-    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / "convergence_study.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-cs = _load_study()
+cs = convergence_study_module.load()
 TS = cs.TS
 N = cs.N_OPEN  # 4001 rows: t = 0 ... 2 s
 

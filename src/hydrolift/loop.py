@@ -42,6 +42,8 @@ __all__ = [
     "UNROLL_SUBSTEPS",
     "rk4_sample",
     "rk4_steps",
+    "held_field",
+    "actuated_field",
     "lumped_truth",
     "check_flags",
     "run_loop",
@@ -117,6 +119,50 @@ UNROLL_SUBSTEPS = 2
 (compile time then does not grow with ``substeps``)."""
 
 
+def held_field(kx, opening, consts):
+    """The plant's vector field, eqs. (1)-(6), under a held spool opening: ``f(x, d)`` of the state
+    tuple ``x`` and the disturbance values ``d`` (:func:`hydrolift.disturbances.at_phases`),
+    returning the rates and the field terms.
+
+    Parameters
+    ----------
+    kx
+        k_t x_v for the held opening.
+    opening
+        x_v >= 0, s(x_v) of eq. (6).
+    consts
+        RunConstants (plant constants, rotations, theta).
+    """
+    def f(xi, d):
+        return field_terms(xi[0], xi[1], xi[2], xi[3], *d, kx, opening, consts)
+    return f
+
+
+def actuated_field(actuator, drive, kt, consts):
+    """The plant's vector field with an actuator's continuous states after the four plant states:
+    the opening is :meth:`~hydrolift.stages.Actuator.opening` of those states, and their rates
+    :meth:`~hydrolift.stages.Actuator.derivative` under the held ``drive``. ``f(x, d)`` as in
+    :func:`held_field`, with ``4 + n_states`` rates.
+
+    Parameters
+    ----------
+    actuator : Actuator
+        the stage, with ``n_states > 0``.
+    drive
+        the held drive the stage's ``step`` returned (u_sat).
+    kt
+        k_t of the plant (Table 1).
+    consts
+        RunConstants (plant constants, rotations, theta).
+    """
+    def f(xi, d):
+        xa = tuple(xi[4:])
+        x_v = actuator.opening(xa, drive)
+        rates, terms = field_terms(xi[0], xi[1], xi[2], xi[3], *d, kt * x_v, x_v >= 0.0, consts)
+        return tuple(rates) + tuple(actuator.derivative(xa, drive)), terms
+    return f
+
+
 def rk4_steps(x, base, Ts, substeps: int, kx, opening, consts, disturbance, rot, actuated=None):
     """``substeps`` RK4 steps of eqs. (1)-(6) over one sample on the state tuple ``x``.
 
@@ -156,19 +202,14 @@ def rk4_steps(x, base, Ts, substeps: int, kx, opening, consts, disturbance, rot,
     ``opening`` unused). The returned state and slope then have ``4 + n_states`` entries.
     """
     h = Ts / substeps
-
     if actuated is None:
-        def f(xi, j):
-            return field_terms(xi[0], xi[1], xi[2], xi[3], *at_stage(base, disturbance, rot, j), kx, opening, consts)
+        g = held_field(kx, opening, consts)
     else:
         actuator, drive, kt = actuated
+        g = actuated_field(actuator, drive, kt, consts)
 
-        def f(xi, j):
-            xa = tuple(xi[4:])
-            x_v = actuator.opening(xa, drive)
-            rates, terms = field_terms(xi[0], xi[1], xi[2], xi[3], *at_stage(base, disturbance, rot, j), kt * x_v,
-                                       x_v >= 0.0, consts)
-            return tuple(rates) + tuple(actuator.derivative(xa, drive)), terms
+    def f(xi, j):
+        return g(xi, at_stage(base, disturbance, rot, j))
 
     def step(x, k1, i):
         k2, _ = f(tuple(a + 0.5 * h * b for a, b in zip(x, k1)), 2 * i + 1)
@@ -390,20 +431,13 @@ def run_loop(controller, plant, sensors, actuator, disturbance, limits, referenc
         faulted: ``live`` False). ``held``: the opening x_v, or the actuator's drive."""
         d0 = at_phases(base, disturbance)
         if actuated:
-            def f_full(xi, d):
-                xai = tuple(xi[4:])
-                xv = actuator.opening(xai, held)
-                rates, terms = field_terms(xi[0], xi[1], xi[2], xi[3], *d, plant.kt * xv, xv >= 0.0, consts)
-                return tuple(rates) + tuple(actuator.derivative(xai, held)), terms
+            f_full = actuated_field(actuator, held, plant.kt, consts)
             x0s = xs + tuple(xa)
             x_v0 = actuator.opening(xa, held)
             kx_bound = plant.kt * jnp.maximum(jnp.abs(x_v0), jnp.abs(held))
             extra = actuator.max_rate()
         else:
-            kx, opening = plant.kt * held, held >= 0.0
-
-            def f_full(xi, d):
-                return field_terms(xi[0], xi[1], xi[2], xi[3], *d, kx, opening, consts)
+            f_full = held_field(plant.kt * held, held >= 0.0, consts)
             x0s, x_v0, kx_bound, extra = xs, held, jnp.abs(plant.kt * held), 0.0
         slope, terms = f_full(x0s, d0)
         n_k = substep_count(x0s, slope, terms, kx_bound, x_v0 >= 0.0, consts, Ts, extra)
