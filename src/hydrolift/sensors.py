@@ -23,8 +23,9 @@ block's first sample, and sample k reads row ``k mod NOISE_BLOCK``. The same key
 run bit for bit. Drawing one block instead of splitting the key and drawing four normals per
 sample cuts the noise's cost about fourfold (the threefry hash and the inverse error function do
 not amortise over four values; docs/performance.md). The normals are drawn in single precision
-(24-bit mantissa, tails to ``sqrt(2) erfinv(1 - 2^-23)`` = 5.3 sigma: a probability of 1e-7 per
-value beyond), then used in float64: well below the resolution of any sensor's noise model.
+(23-bit uniforms: the largest draws are 5.17 sigma above and 5.42 below the mean, where a
+normal's tail beyond holds 1.2e-7 and 3e-8 of the values), then used in float64: well below the
+resolution of any sensor's noise model.
 Delays are limited to :data:`MAX_DELAY_SAMPLES` (the ring buffer has a fixed length).
 
 :class:`SensorSpec` is the ``[sensors]`` table of a plant set (docs/configuration.md); its
