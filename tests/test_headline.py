@@ -48,8 +48,9 @@ RTOL = 1e-8
 CONTROLLERS = ("adrac", "adrc", "ac")
 CROSS_MACHINE_RTOL = {"max_abs_u_V": 2e-2, "control_p95_ratio": 5e-2, "mean_abs_error_deg": 4e-4, "theta_final": 1e-4,
                       "theta_rel_error": 3e-5, None: 1e-5}
-"""Relative tolerances on a CPU whose arithmetic is not the reference's, by the last key of a
-number's path (None: every other number): about ten times the spread measured (module docstring)."""
+"""Relative tolerances on a CPU whose arithmetic is not the reference's, by the innermost key of a
+number's path that is listed here (None: every other number): about ten times the spread measured
+(module docstring)."""
 
 
 @pytest.fixture(scope="module")
