@@ -35,8 +35,11 @@ SUMMARY_METRICS = ("max_abs_error_deg", "rms_error_deg", "final_rms_error_deg", 
 DEFAULT_CHUNK = 128
 """Runs per chunk by default (a chunk is a task and a part file)."""
 
-DEFAULT_LANES = 32
+DEFAULT_LANES = 16
 """Lanes (run x controller pairs) per batched call on one device, by default (``[montecarlo] lanes``).
+
+16, not more: XLA:CPU's loop kernel costs per lane about twice as much at 20-48 lanes as at 8-16
+(the measurements are in docs/montecarlo.md, "The width of a call").
 
 Every call of a study has exactly this many lanes on one device (the last call of a chunk is
 padded), whatever the chunk size, the backend and the number of devices: XLA:CPU's code for a
