@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 import hydrolift as hl
-from hydrolift.batch import PERTURBED_FIELDS, _batch_function, perturbed_plants, run_batch
+from hydrolift.batch import PERTURBED_FIELDS, _batch_function, perturbed_plants, run_batch, trace_batch
 from hydrolift.params import stack
 from hydrolift.reference import case1_reference
 from hydrolift.simulate import FLAGS, Limits
@@ -163,6 +163,35 @@ def test_decimated_trajectories_are_every_kth_row():
     assert (np.abs(dec.x - full.x[::10]) / (np.abs(full.x[::10]) + scale)).max() <= 1e-12
     np.testing.assert_allclose(dec.u, full.u[::10], rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(dec.xe_true, full.xe_true[::10], rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.skipif(jax.local_device_count() < 2, reason="needs two CPU devices (hydrolift.xla.tune)")
+def test_one_trace_serves_calls_on_every_device(caplog):
+    """trace_batch traces once; run_batch calls whose arrays are committed to device 0 and to
+    device 1 (as the Monte Carlo local backend makes them, one thread per device) then trace
+    nothing more, though each device compiles; their metrics equal an uncommitted call's bit for
+    bit. (Under jax.default_device instead, each device traced the batch anew: 1.5 s each.)"""
+    plants = perturbed_plants(PS.plant, 2, seed=4)
+    ref = REF[:77]  # a sample count no other test uses: nothing of it is cached
+    ctrls = stack([CTRLS[0], CTRLS[0]])
+    with caplog.at_level(logging.DEBUG), jax.log_compiles(True):
+        caplog.clear()
+        trace_batch(ctrls, plants, ref, PS.valve, PS.disturbance, Ts=TS, devices=1)
+        # the batch function is the jitted "one" (hydrolift.batch); small eager ops trace too
+        after_trace = [r.getMessage() for r in caplog.records if "Finished tracing one " in r.getMessage()]
+        caplog.clear()
+        results = []
+        for d in jax.local_devices()[:2]:
+            c, p = jax.device_put((ctrls, plants), d)
+            results.append(run_batch(c, p, ref, PS.valve, PS.disturbance, Ts=TS, devices=1).metrics)
+        messages = [r.getMessage() for r in caplog.records]
+    assert len(after_trace) == 1
+    assert not [m for m in messages if "Finished tracing one " in m]
+    assert [m for m in messages if "Finished XLA compilation of jit(one)" in m]  # positive control: the log is on
+    plain = run_batch(ctrls, plants, ref, PS.valve, PS.disturbance, Ts=TS, devices=1).metrics
+    for res in results:
+        for k in ("rms_error_deg", "max_abs_u_V", "fault_time"):
+            np.testing.assert_array_equal(res[k], plain[k])
 
 
 def test_no_recompilation_when_gains_parameters_reference_or_controller_change(caplog):

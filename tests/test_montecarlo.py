@@ -350,6 +350,46 @@ def test_a_chunk_that_fails_twice_is_recorded_and_the_study_goes_on(tmp_path, mo
     assert not (out / "parts" / "chunk-00001.failed.json").exists()
 
 
+def test_controllers_of_different_classes_share_a_study():
+    """ADRAC and PID (pytrees of different structure) in one study: each chunk's calls hold one
+    controller's lanes (before 2026-12-20 every chunk failed stacking them into one call). The PID
+    runs equal independent hl.simulate runs of PID on each run's plant (PID's loop is insensitive
+    to round-off: 1e-9), and the sampled scenario is the same for both controllers."""
+    from hydrolift.controllers import registry
+
+    spec = """
+[montecarlo]
+runs = 3
+seed = 5
+case = 1
+duration_s = 2.0
+controllers = ["adrac", "pid"]
+lanes = 4
+
+[vary]
+"plant.m" = { dist = "uniform", rel = 0.1 }
+"""
+    import tomllib
+
+    study = mc.parse_study(tomllib.loads(spec), source="mixed.toml")
+    runs = [0, 1, 2]
+    cols = mc.run_chunk(mc.Job(study.job, study.hash, 0, runs, {k: np.asarray(v)[runs].tolist() for k, v in study.table.items()}))
+    assert cols["controller"] == ["adrac"] * 3 + ["pid"] * 3
+    ps = hl.load_plant_set("paper")
+    Ts = hl.defaults.TS_S
+    ref = hl.case1_reference().evaluate(np.arange(4000) * Ts)
+    pid = registry.get("pid")
+    for k in range(3):
+        plant = ps.plant.replace(m=float(study.table["plant.m"][k]))
+        tr = hl.simulate(pid.build(pid.load_gains(), ps.plant, Ts), plant, ref, valve=ps.valve,
+                         disturbance=ps.disturbance, Ts=Ts)
+        m = hl.tracking_metrics(tr)
+        assert cols["status"][3 + k] == m["status"]
+        for name in ("max_abs_error_deg", "rms_error_deg", "max_abs_u_V"):
+            assert cols[name][3 + k] == pytest.approx(m[name], rel=1e-9), name
+    assert np.all(np.isfinite(cols["rms_error_deg"][:3]))
+
+
 def test_the_shipped_example_is_ten_percent_on_every_plant_parameter():
     """examples/montecarlo_10pct.toml: 2,000 runs, +-10 % uniform on every plant parameter but Pr
     (nominal 0) and g; the benchmark's [vary] is the same; it loads (every sampled set valid)."""

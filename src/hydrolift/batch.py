@@ -19,6 +19,7 @@ split into N equal shards that run in parallel; with one device it runs on one c
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
 from dataclasses import dataclass
 from functools import lru_cache
@@ -39,6 +40,7 @@ from .trajectory import FATAL_FLAGS, FLAGS, Limits, Trajectory
 __all__ = [
     "BatchResult",
     "run_batch",
+    "trace_batch",
     "perturbed_plants",
     "PERTURBED_FIELDS",
     "BATCH_AXES",
@@ -266,6 +268,38 @@ def run_batch(
     single-run trajectories (tests/test_batch.py); for a faulted run they cover the samples
     before the fault (``t < fault_time``).
     """
+    fn, args, B, n_samples, substeps = _prepare(
+        controllers, plants, references, valves, disturbances, Ts=Ts, substeps=substeps, log_every=log_every, x0=x0,
+        limits=limits, in_axes=in_axes, final_fraction=final_fraction, devices=devices, sensors=sensors,
+        actuators=actuators, keys=keys)
+    traj, mets = fn(*args)
+    mets = {k: np.asarray(v)[:B] for k, v in mets.items()}
+    if traj is not None:
+        traj = jax.tree_util.tree_map(lambda a: np.asarray(a)[:B], traj)
+        traj = dataclasses.replace(traj, Ts=float(Ts))
+    return BatchResult(metrics=mets, trajectories=traj, Ts=float(Ts), substeps=substeps, log_every=log_every,
+                       n_samples=n_samples)
+
+
+def trace_batch(*args, **kwargs) -> None:
+    """Trace, without compiling or running it, the function that ``run_batch(*args, **kwargs)`` calls.
+
+    ``args`` and ``kwargs`` are exactly :func:`run_batch`'s. The trace is cached: calls of
+    :func:`run_batch` with arguments of the same shapes, from any thread and on any device
+    their arrays are committed to (``jax.device_put``), reuse it. Threads that start the same
+    batch at once would each trace it (under the GIL, one after the other); tracing it first,
+    once, saves that (``hydrolift montecarlo``'s local backend, one thread per device).
+    """
+    bound = inspect.signature(run_batch).bind(*args, **kwargs)
+    bound.apply_defaults()  # run_batch's defaults: they are written there only
+    fn, call_args, _, _, _ = _prepare(**bound.arguments)
+    fn.trace(*call_args)
+
+
+def _prepare(controllers, plants, references, valves, disturbances, *, Ts, substeps, log_every, x0, limits, in_axes,
+             final_fraction, devices, sensors, actuators, keys):
+    """:func:`run_batch`'s checks and padding: the jitted function, its arguments, the batch
+    size, the sample count and the checked substeps."""
     substeps = check_substeps(substeps)
     if log_every is not None and (isinstance(log_every, bool) or not isinstance(log_every, int) or log_every < 1):
         raise ConfigError("log_every", log_every, "None (metrics only) or a whole number >= 1")
@@ -336,13 +370,7 @@ def run_batch(
     if default_x0:
         args[7] = jnp.zeros(())
     fn = _batch_function(tuple(run_axes), substeps, log_every, float(final_fraction), n_dev, default_x0)
-    traj, mets = fn(*args[:8], jnp.asarray(Ts, dtype=float), args[8])
-    mets = {k: np.asarray(v)[:B] for k, v in mets.items()}
-    if traj is not None:
-        traj = jax.tree_util.tree_map(lambda a: np.asarray(a)[:B], traj)
-        traj = dataclasses.replace(traj, Ts=float(Ts))
-    return BatchResult(metrics=mets, trajectories=traj, Ts=float(Ts), substeps=substeps, log_every=log_every,
-                       n_samples=n_samples)
+    return fn, (*args[:8], jnp.asarray(Ts, dtype=float), args[8]), B, n_samples, substeps
 
 
 def perturbed_plants(

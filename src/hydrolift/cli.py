@@ -365,7 +365,7 @@ def linearize_command(q_deg, params, direction, out, force):
 @click.option("--scheduler", default=None, metavar="ADDRESS",
               help="Run the chunks on an existing Dask cluster (tcp://HOST:PORT of its scheduler).")
 @click.option("--resume", is_flag=True, help="Skip the chunks already done in DIR/parts (the spec must not have changed).")
-@click.option("--chunk", type=int, default=None, metavar="RUNS", help="Runs per chunk (one batched call; default 128).")
+@click.option("--chunk", type=int, default=None, metavar="RUNS", help=f"Runs per chunk (a task and a part file; default {defaults.MONTECARLO_CHUNK}).")
 @click.option("--force", is_flag=True, help="Overwrite a study already in DIR.")
 @click.pass_context
 def montecarlo_command(ctx, spec, out, workers, scheduler, resume, chunk, force):

@@ -7,7 +7,8 @@ Changing one here changes it everywhere (the reproduction's numbers depend on ``
 from __future__ import annotations
 
 __all__ = ["TS_S", "SUBSTEPS", "FIXED_SUBSTEPS", "AUTO_SUBSTEPS", "AUTO_STEP_BOUND", "AUTO_PRESSURE_TOL", "AUTO_MAX_SUBSTEPS", "FINAL_FRACTION",
-           "DEAD_ZONE_WINDOW_S", "SENSITIVITY_WINDOWS_S", "SEED"]
+           "DEAD_ZONE_WINDOW_S", "SENSITIVITY_WINDOWS_S", "SEED",
+           "MONTECARLO_LANES", "MONTECARLO_CHUNK"]
 
 TS_S = 5.0e-4
 """Sample time, s: Section 4's 0.5 ms."""
@@ -48,3 +49,25 @@ SENSITIVITY_WINDOWS_S = (0.02, 0.05, 0.1, 0.2)
 
 SEED = 0
 """Seed of a run's PRNG key (sensor noise) when none is given."""
+
+MONTECARLO_LANES = 12
+"""Lanes (run x controller pairs) per batched call of a Monte Carlo study on one device
+(``[montecarlo] lanes``; :mod:`hydrolift.montecarlo`).
+
+12: XLA:CPU's loop kernel for a study's lanes (each with its own plant and controller) costs the
+least per lane at 12 of the widths measured on both machines of docs/montecarlo.md ("The width of a
+call"): at 16 it costs 30 % more per lane on the 2026-12-15/20 machine (Intel, AVX-512), at 20-48
+about twice as much on the AMD Zen 1 of 2026-12-19.
+
+Every call of a study has exactly this many lanes on one device (the last call of a chunk is
+padded), whatever the chunk size, the backend and the number of devices: XLA:CPU's code for a
+lane then does not depend on where the lane sits, so the results are bit for bit the same on
+every backend and chunking (measured: a lane's result changes at the 1e-13 level with the batch
+width or with sharding, and ADRAC's closed loop amplifies that to 1e-5 over 10 s,
+docs/convergence-study.md). Part of the spec (its hash)."""
+
+MONTECARLO_CHUNK = 144
+"""Runs per chunk of a Monte Carlo study by default (``--chunk``; a chunk is a task and a part file).
+
+144 = 6 x 2 x 12: with one controller, 12 calls of :data:`MONTECARLO_LANES` lanes, 6 on each of
+two cores, none padded (128 runs made 11 calls, 6 and 5: one core waited a call per chunk)."""

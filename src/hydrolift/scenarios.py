@@ -381,9 +381,10 @@ def parse_vary(table: Mapping[str, Any], nominal: Nominal, *, source: str | None
         if group == "gains":
             if not nominal.gains:
                 raise ConfigError(f"vary.{key}", "[table]", "a study with controllers (no gain set to vary)", source)
-            resolved = []
+            resolved: list[tuple[str, tuple, float, Mapping[str, Any]]] = []  # (controller, path, value, metadata)
             for cname, gains in nominal.gains.items():
-                resolved.append((cname, *_resolve(gains, name, key, source, f"the gains of {cname}")))
+                g_path, g_value, g_meta = _resolve(gains, name, key, source, f"the gains of {cname}")
+                resolved.append((cname, g_path, g_value, g_meta))
             values = {r[2] for r in resolved}
             if len(values) > 1:
                 raise ConfigError(f"vary.{key}", ", ".join(f"{c}: {v:g}" for c, _, v, _ in resolved),

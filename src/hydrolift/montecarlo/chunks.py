@@ -115,7 +115,7 @@ def run_chunk(job: Job | Mapping[str, Any], devices: Sequence[Any] | None = None
     """
     import jax
 
-    from ..batch import run_batch
+    from ..batch import run_batch, trace_batch
     from ..params import stack
     from ..plant import equilibrium_state
     from ..stages import DeadZoneActuator
@@ -133,16 +133,20 @@ def run_chunk(job: Job | Mapping[str, Any], devices: Sequence[Any] | None = None
     Ts = study["Ts"]
     W = int(study.get("lanes", DEFAULT_LANES))
     t0 = time.perf_counter()
-    ctrls = []
+    # Each call holds the lanes of one controller only: controllers of different classes (ADRAC
+    # and PID) cannot be stacked into one call. Every lane gets its own copy of its controller,
+    # also when the gains are not varied: passed once (a broadcast operand), the controller makes
+    # XLA:CPU's code ~15 % cheaper per lane but its result depends on the lane's position in the
+    # call (measured 2026-12-20: the same run at lanes 0 and 4 of 8 differed by 1e-7 in the RMS
+    # error), which would make the runs depend on the chunking.
+    ctrls = []  # per controller: a stack of one controller per run
     for e in entries:
         g = batch.gains[e.name]
         if isinstance(g, list):
             ctrls.append(stack([e.build(gi, nominal.groups["plant"], Ts) for gi in g]))
         else:
             ctrls.append(tile(stack([e.build(g, nominal.groups["plant"], Ts)]), R))
-    lanes: dict[str, Any] = {"controllers": jax.tree_util.tree_map(lambda *xs: np.concatenate([np.asarray(x) for x in xs]),
-                                                                   *ctrls),
-                             "keys": np.tile(keys, (C, 1))}
+    lanes: dict[str, Any] = {"keys": np.tile(keys, (C, 1))}
     shared: dict[str, Any] = {}
     for g, obj in batch.groups.items():
         (lanes if g in batch.varied else shared)[g] = tile(obj, C) if g in batch.varied else obj
@@ -150,24 +154,32 @@ def run_chunk(job: Job | Mapping[str, Any], devices: Sequence[Any] | None = None
         axis = 0 if "plant" in batch.varied else None
         x0 = np.asarray(jax.vmap(equilibrium_state, in_axes=(0, axis))(batch.q0_rad, batch.groups["plant"]))
         lanes["x0"] = np.tile(x0, (C, 1))
-    n = C * R
-    calls = [np.arange(a, min(a + W, n)) for a in range(0, n, W)]
+    # lanes are controller-major (lane c R + j: controller c, run j); calls in lane order
+    calls = [(c, np.arange(c * R + a, c * R + min(a + W, R))) for c in range(C) for a in range(0, R, W)]
 
-    def call(idx, device):
+    def arguments(c, idx, device):
+        """run_batch's arguments for controller c's lanes idx, committed to device (jax.device_put)."""
         idx = np.concatenate([idx, np.full(W - idx.size, idx[-1])]) if idx.size < W else idx
-        lane = take(lanes, idx)
+        # committed arrays, not jax.default_device: the calls on every device then share one
+        # trace of the batch function (the default device is part of the trace's cache key)
+        lane = jax.device_put(take(lanes, idx), device)
+        controller = jax.device_put(take(ctrls[c], idx - c * R), device)
         get = {**shared, **lane}.get
         actuators = get("actuator") or DeadZoneActuator(get("valve"))
-        with jax.default_device(device):
-            res = run_batch(lane["controllers"], get("plant"), table, get("valve"), get("disturbance"), Ts=Ts,
-                            substeps=study["substeps"], x0=get("x0"), sensors=get("sensors"), actuators=actuators,
-                            keys=lane["keys"], devices=1)
-        return res
+        return ((controller, get("plant"), table, get("valve"), get("disturbance")),
+                dict(Ts=Ts, substeps=study["substeps"], x0=get("x0"), sensors=get("sensors"), actuators=actuators,
+                     keys=lane["keys"], devices=1))
+
+    def call(lanes_of, device):
+        a, k = arguments(*lanes_of, device)
+        return run_batch(*a, **k)
 
     devices = list(devices) if devices else [jax.devices()[0]]
     if len(devices) > 1 and len(calls) > 1:
         from concurrent.futures import ThreadPoolExecutor
 
+        a, k = arguments(*calls[0], devices[0])
+        trace_batch(*a, **k)  # once, before the threads (each would trace it otherwise, under the GIL)
         with ThreadPoolExecutor(len(devices), thread_name_prefix="hydrolift-device") as pool:
             results = list(pool.map(call, calls, [devices[i % len(devices)] for i in range(len(calls))]))
     else:
@@ -175,7 +187,7 @@ def run_chunk(job: Job | Mapping[str, Any], devices: Sequence[Any] | None = None
     elapsed = time.perf_counter() - t0
     m: dict[str, list] = {}
     status: list[str] = []
-    for idx, res in zip(calls, results):
+    for (_, idx), res in zip(calls, results):
         k = idx.size
         for name, v in res.metrics.items():
             m.setdefault(name, []).append(np.asarray(v)[:k])

@@ -32,21 +32,11 @@ before any stage metric, e.g. ``saturated_fraction``, which a batch adds when it
 SUMMARY_METRICS = ("max_abs_error_deg", "rms_error_deg", "final_rms_error_deg", "max_abs_u_V")
 """The metrics of ``summary.json``, the ECDF and the sensitivity figures."""
 
-DEFAULT_CHUNK = 128
-"""Runs per chunk by default (a chunk is a task and a part file)."""
+DEFAULT_CHUNK = defaults.MONTECARLO_CHUNK
+"""Runs per chunk by default: :data:`hydrolift.defaults.MONTECARLO_CHUNK`."""
 
-DEFAULT_LANES = 16
-"""Lanes (run x controller pairs) per batched call on one device, by default (``[montecarlo] lanes``).
-
-16, not more: XLA:CPU's loop kernel costs per lane about twice as much at 20-48 lanes as at 8-16
-(the measurements are in docs/montecarlo.md, "The width of a call").
-
-Every call of a study has exactly this many lanes on one device (the last call of a chunk is
-padded), whatever the chunk size, the backend and the number of devices: XLA:CPU's code for a
-lane then does not depend on where the lane sits, so the results are bit for bit the same on
-every backend and chunking (measured: a lane's result changes at the 1e-13 level with the batch
-width or with sharding, and ADRAC's closed loop amplifies that to 1e-5 over 10 s,
-docs/convergence-study.md). Part of the spec (its hash)."""
+DEFAULT_LANES = defaults.MONTECARLO_LANES
+"""Lanes per batched call on one device by default: :data:`hydrolift.defaults.MONTECARLO_LANES`."""
 
 KNOWN_BATCH_METRICS = {"max_abs_error_deg", "mean_abs_error_deg", "rms_error_deg", "final_max_abs_error_deg",
                         "final_rms_error_deg", "max_abs_u_V", "theta_in_bounds", "theta_final", "faulted", "fault_time",
