@@ -352,9 +352,13 @@ def test_a_chunk_that_fails_twice_is_recorded_and_the_study_goes_on(tmp_path, mo
 
 def test_controllers_of_different_classes_share_a_study():
     """ADRAC and PID (pytrees of different structure) in one study: each chunk's calls hold one
-    controller's lanes (before 2026-12-20 every chunk failed stacking them into one call). The PID
-    runs equal independent hl.simulate runs of PID on each run's plant (PID's loop is insensitive
-    to round-off: 1e-9), and the sampled scenario is the same for both controllers."""
+    controller's lanes (before 2026-12-20 every chunk failed stacking them into one call). The
+    chunk runs on every local device (the local backend's path: one trace per controller class,
+    one thread per device). Each row equals an independent hl.simulate run of its controller on
+    its run's sampled plant: PID's loop is insensitive to round-off (1e-9); ADRAC amplifies it
+    (see the test above: 1e-4, max |u| 1e-2)."""
+    import jax
+
     from hydrolift.controllers import registry
 
     spec = """
@@ -373,21 +377,25 @@ lanes = 4
 
     study = mc.parse_study(tomllib.loads(spec), source="mixed.toml")
     runs = [0, 1, 2]
-    cols = mc.run_chunk(mc.Job(study.job, study.hash, 0, runs, {k: np.asarray(v)[runs].tolist() for k, v in study.table.items()}))
+    cols = mc.run_chunk(mc.Job(study.job, study.hash, 0, runs, {k: np.asarray(v)[runs].tolist() for k, v in study.table.items()}),
+                        devices=jax.local_devices())
     assert cols["controller"] == ["adrac"] * 3 + ["pid"] * 3
+    assert list(cols["run"]) == runs + runs
     ps = hl.load_plant_set("paper")
     Ts = hl.defaults.TS_S
     ref = hl.case1_reference().evaluate(np.arange(4000) * Ts)
-    pid = registry.get("pid")
-    for k in range(3):
-        plant = ps.plant.replace(m=float(study.table["plant.m"][k]))
-        tr = hl.simulate(pid.build(pid.load_gains(), ps.plant, Ts), plant, ref, valve=ps.valve,
-                         disturbance=ps.disturbance, Ts=Ts)
-        m = hl.tracking_metrics(tr)
-        assert cols["status"][3 + k] == m["status"]
-        for name in ("max_abs_error_deg", "rms_error_deg", "max_abs_u_V"):
-            assert cols[name][3 + k] == pytest.approx(m[name], rel=1e-9), name
-    assert np.all(np.isfinite(cols["rms_error_deg"][:3]))
+    for j, (name, rtol) in enumerate((("adrac", 1e-4), ("pid", 1e-9))):
+        entry = registry.get(name)
+        for k in runs:
+            plant = ps.plant.replace(m=float(study.table["plant.m"][k]))
+            tr = hl.simulate(entry.build(entry.load_gains(), ps.plant, Ts), plant, ref, valve=ps.valve,
+                             disturbance=ps.disturbance, Ts=Ts)
+            m = hl.tracking_metrics(tr)
+            row = 3 * j + k
+            assert cols["status"][row] == m["status"], (name, k)
+            for metric in ("max_abs_error_deg", "rms_error_deg", "max_abs_u_V"):
+                tol = 1e-2 if (metric == "max_abs_u_V" and rtol > 1e-6) else rtol
+                assert cols[metric][row] == pytest.approx(m[metric], rel=tol), (name, k, metric)
 
 
 def test_the_shipped_example_is_ten_percent_on_every_plant_parameter():

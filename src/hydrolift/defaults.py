@@ -56,7 +56,7 @@ MONTECARLO_LANES = 12
 
 12: XLA:CPU's loop kernel for a study's lanes (each with its own plant and controller) costs the
 least per lane at 12 of the widths measured on both machines of docs/montecarlo.md ("The width of a
-call"): at 16 it costs 30 % more per lane on the 2026-12-15/20 machine (Intel, AVX-512), at 20-48
+call"): at 16 it costs 30 % more per lane on the 2026-12-20 machine (Intel, AVX-512), at 20-48
 about twice as much on the AMD Zen 1 of 2026-12-19.
 
 Every call of a study has exactly this many lanes on one device (the last call of a chunk is

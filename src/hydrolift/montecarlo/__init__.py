@@ -20,7 +20,7 @@ run's scenario (:mod:`hydrolift.scenarios`, common random numbers) and checks ea
 :func:`run_study` then runs the study in chunks of ``chunk`` runs; a chunk's ``chunk x
 controllers`` lanes are simulated by :func:`run_chunk` (a module-level function of plain data,
 :class:`Job`) in :func:`hydrolift.batch.run_batch` calls of exactly ``lanes`` lanes on one device
-each (:data:`DEFAULT_LANES`: one compiled function, and bit-identical results whatever the
+each (:data:`DEFAULT_LANES`; one compiled function per controller class, and bit-identical results whatever the
 chunking and the backend): in this process (the local backend: one thread per local device), or
 as tasks of a Dask distributed cluster (an embedded ``LocalCluster`` of single-threaded worker
 processes, or an existing scheduler).

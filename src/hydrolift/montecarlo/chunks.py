@@ -137,7 +137,7 @@ def run_chunk(job: Job | Mapping[str, Any], devices: Sequence[Any] | None = None
     # Each call holds the lanes of one controller only: controllers of different classes (ADRAC
     # and PID) cannot be stacked into one call. Every lane gets its own copy of its controller,
     # also when the gains are not varied: passed once (a broadcast operand), the controller makes
-    # XLA:CPU's code ~15 % cheaper per lane but its result depends on the lane's position in the
+    # XLA:CPU's code ~16 % cheaper per lane but its result depends on the lane's position in the
     # call (measured 2026-12-20: the same run at lanes 0 and 4 of 8 differed by 1e-7 in the RMS
     # error), which would make the runs depend on the chunking.
     ctrls = []  # per controller: a stack of one controller per run
@@ -179,8 +179,15 @@ def run_chunk(job: Job | Mapping[str, Any], devices: Sequence[Any] | None = None
     if len(devices) > 1 and len(calls) > 1:
         from concurrent.futures import ThreadPoolExecutor
 
-        a, k = arguments(*calls[0], devices[0])
-        trace_batch(*a, **k)  # once, before the threads (each would trace it otherwise, under the GIL)
+        # once per controller class (its pytree structure), before the threads: each thread
+        # would trace it otherwise, one after the other under the GIL
+        traced = set()
+        for c, idx in calls:
+            structure = jax.tree_util.tree_structure(ctrls[c])
+            if structure not in traced:
+                traced.add(structure)
+                a, k = arguments(c, idx, devices[0])
+                trace_batch(*a, **k)
         with ThreadPoolExecutor(len(devices), thread_name_prefix="hydrolift-device") as pool:
             results = list(pool.map(call, calls, [devices[i % len(devices)] for i in range(len(calls))]))
     else:
@@ -191,7 +198,8 @@ def run_chunk(job: Job | Mapping[str, Any], devices: Sequence[Any] | None = None
     for (_, idx), res in zip(calls, results):
         k = idx.size
         for name, v in res.metrics.items():
-            m.setdefault(name, []).append(np.asarray(v)[:k])
+            if np.ndim(v) == 1:  # one number per lane; theta_final (a vector per lane) is no column
+                m.setdefault(name, []).append(np.asarray(v)[:k])
         status += [res.fault(i) or "ok" for i in range(k)]
     met = {name: np.concatenate(v) for name, v in m.items()}
     out: dict[str, Any] = {
