@@ -196,10 +196,18 @@ def test_seed_reproduces_and_keys_batch_like_singles(paper, case2_table, realist
     batch = hl.simulate_batch(hl.adrac(g, ps.plant, TS), ps.plant, case2_table, disturbances=ps.disturbance, Ts=TS,
                               sensors=sen, actuators=act, keys=keys,
                               in_axes=(None, None, None, None, None, None, None, None, None, 0)).to_numpy()
+    def close(a, b, rel):
+        """Every element within rel of its channel's largest value: the batch's vectorised code
+        and the single run's scalar code differ at round-off, which relative to a near-zero
+        element (a velocity crossing zero) can be any size (an AVX-512 host, 2026-12-20: 3.5e-17
+        on a velocity of 1.05e-5)."""
+        scale = np.max(np.abs(b), axis=0)
+        assert np.all(np.abs(a - b) <= rel * scale), np.max(np.abs(a - b) / scale)
+
     for i, single in enumerate((runs[0], runs[2])):
         b = batch.select(i)
-        np.testing.assert_allclose(b.stage_log["sensors.y"], single.stage_log["sensors.y"], rtol=1e-12, atol=0)
-        np.testing.assert_allclose(b.x, single.x, rtol=1e-12, atol=0)
+        close(b.stage_log["sensors.y"], single.stage_log["sensors.y"], 1e-12)
+        close(b.x, single.x, 1e-12)
         np.testing.assert_allclose(b.u, single.u, rtol=1e-9, atol=1e-9)
 
 
