@@ -20,9 +20,12 @@ lint: $(VENV)/.installed
 	$(VENV)/bin/ruff check src tests
 	$(VENV)/bin/mypy
 
-# lint first, then every test and the docstring examples of src/ (pyproject.toml: testpaths, --doctest-modules)
+# lint first, then every test and the docstring examples of src/ (pyproject.toml: testpaths, --doctest-modules),
+# in TEST_WORKERS pytest processes (pytest-xdist; a test file stays in one process, with its module
+# fixtures), and the slowest tests listed at the end
+TEST_WORKERS ?= 2
 test: lint
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=15
 
 # the property tests with fresh random examples (make test draws the same ones every run)
 test-explore: $(VENV)/.installed

@@ -36,13 +36,25 @@ CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic
 @pytest.fixture(scope="session")
 def chromium():
     """Debian's chromium (tests of report.html), installed when missing: the browser tests never skip."""
-    exe = shutil.which("chromium") or ("/usr/bin/chromium" if os.path.exists("/usr/bin/chromium") else None)
+    import fcntl
+    import tempfile
+
+    def found():
+        return shutil.which("chromium") or ("/usr/bin/chromium" if os.path.exists("/usr/bin/chromium") else None)
+
+    exe = found()
     if exe is None:
-        env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
-        subprocess.run(["apt-get", "update"], check=True, env=env, capture_output=True)
-        subprocess.run(["apt-get", "install", "-y", "chromium"], check=True, env=env, capture_output=True)
-        exe = shutil.which("chromium") or "/usr/bin/chromium"
-    assert os.path.exists(exe), "chromium could not be installed"
+        # make test runs two pytest workers (pytest-xdist): one installs, the other waits for it
+        # (two apt-get at once: the second fails on dpkg's lock) and then finds it installed
+        with open(os.path.join(tempfile.gettempdir(), "hydrolift-tests-chromium.lock"), "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            exe = found()
+            if exe is None:
+                env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
+                subprocess.run(["apt-get", "update"], check=True, env=env, capture_output=True)
+                subprocess.run(["apt-get", "install", "-y", "chromium"], check=True, env=env, capture_output=True)
+                exe = found()
+    assert exe is not None and os.path.exists(exe), "chromium could not be installed"
     return exe
 
 
