@@ -109,10 +109,10 @@ def run_chunk(job: Job | Mapping[str, Any], devices: Sequence[Any] | None = None
     (controller-major: controller c, run k) are simulated in batched calls of exactly
     ``lanes`` lanes on one device each (:data:`DEFAULT_LANES`), each call one controller's lanes
     (the last of each controller padded with copies of its last lane); with several ``devices``
-    (the local backend), the batch function is traced once and the calls run concurrently, one
-    thread per device (XLA releases the GIL), with their arrays committed to it. Returns plain columns: ``run``, ``controller`` and
-    the metric columns (:data:`METRIC_COLUMNS`, plus any stage metrics), one entry per lane, and
-    ``elapsed_s``.
+    (the local backend), the batch function is traced once per controller class and the calls
+    run concurrently, one thread per device (XLA releases the GIL), with their arrays committed
+    to it. Returns plain columns: ``run``, ``controller`` and the metric columns
+    (:data:`METRIC_COLUMNS`, plus any stage metrics), one entry per lane, and ``elapsed_s``.
     """
     import jax
 
