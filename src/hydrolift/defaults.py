@@ -59,8 +59,8 @@ least per lane at 12 of the widths measured on both machines of docs/montecarlo.
 call"): at 16 it costs 30 % more per lane on the 2026-12-20 machine (Intel, AVX-512), at 20-48
 about twice as much on the AMD Zen 1 of 2026-12-19.
 
-Every call of a study has exactly this many lanes on one device (the last call of a chunk is
-padded), whatever the chunk size, the backend and the number of devices: XLA:CPU's code for a
+Every call of a study has exactly this many lanes of one controller on one device (each
+controller's last call of a chunk is padded), whatever the chunk size, the backend and the number of devices: XLA:CPU's code for a
 lane then does not depend on where the lane sits, so the results are bit for bit the same on
 every backend and chunking (measured: a lane's result changes at the 1e-13 level with the batch
 width or with sharding, and ADRAC's closed loop amplifies that to 1e-5 over 10 s,
