@@ -261,8 +261,8 @@ def test_bad_study_is_one_line_exit_2_nothing_written(tmp_path, capsys, head, te
 def test_unreachable_scheduler_is_one_line_exit_2_nothing_written(tmp_path, capsys):
     spec = write_spec(tmp_path, runs=4)
     assert run(["montecarlo", str(spec), "--out", str(tmp_path / "o"), "--scheduler", "tcp://127.0.0.1:9"]) == 2
-    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip() and not ln.startswith("[")]  # not progress
-    assert len(err) == 1 and "--scheduler = 'tcp://127.0.0.1:9'" in err[0]
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]  # progress lines count too
+    assert len(err) == 1 and "--scheduler = 'tcp://127.0.0.1:9'" in err[0], err
     assert not (tmp_path / "o").exists()
     assert run(["montecarlo", str(spec), "--out", str(tmp_path / "o"), "--workers", "0"]) == 2
     assert run(["montecarlo", str(spec), "--out", str(tmp_path / "o"), "--workers", "2", "--scheduler", "x"]) == 2
@@ -444,3 +444,38 @@ def test_a_dask_worker_that_dies_has_its_chunk_retried_once_then_recorded_failed
     d = pq.read_table(tmp_path / "o" / "runs.parquet").to_pydict()
     assert d["controller"] == ["dying"] * 8
     assert d["status"][4:] == ["failed"] * 4 and "failed" not in d["status"][:4]
+
+
+def test_a_saturating_actuator_adds_saturated_fraction_to_the_runs():
+    """With the realistic stages (ValveActuator, u_max = 10 V) the chunk's columns include the
+    stage metric saturated_fraction, one share in [0, 1] per run; the paper's ideal stages add none
+    (tests/test_realistic_stages.py checks the count against the single-run definition)."""
+    import tomllib
+
+    def chunk(extra: str):
+        spec = ('[montecarlo]\nruns = 2\nseed = 2\ncase = 1\nduration_s = 1.0\nlanes = 4\n' + extra +
+                '\n[vary]\n"plant.m" = { dist = "uniform", rel = 0.1 }\n')
+        study = mc.parse_study(tomllib.loads(spec), source="sat.toml")
+        return mc.run_chunk(mc.Job(study.job, study.hash, 0, [0, 1], {k: np.asarray(v)[[0, 1]].tolist() for k, v in study.table.items()}))
+
+    real = chunk('params = "realistic"\n')
+    assert len(real["saturated_fraction"]) == 2
+    assert all(0.0 <= f <= 1.0 for f in real["saturated_fraction"])
+    assert "saturated_fraction" not in chunk("")
+
+
+def test_resume_without_chunk_takes_the_study_s_own(baseline, tmp_path, capsys):
+    """--resume without --chunk continues with the chunk size in parts/study.json (the baseline's
+    4, not the default); a --chunk that differs is still refused."""
+    import shutil
+
+    folder = tmp_path / "copy"
+    shutil.copytree(baseline, folder)
+    spec = baseline.parent / "study.toml"
+    assert mc.resumed_chunk(folder) == CHUNK != mc.DEFAULT_CHUNK
+    assert mc.resumed_chunk(tmp_path / "nothing") is None
+    assert run(["montecarlo", str(spec), "--out", str(folder), "--resume", "--chunk", str(CHUNK + 1)]) == 2
+    assert "chunk size of the interrupted study, 4" in capsys.readouterr().err
+    assert run(["montecarlo", str(spec), "--out", str(folder), "--resume"]) == 0
+    assert "0 chunk(s) run" in capsys.readouterr().out
+    assert_same_runs(baseline / "runs.parquet", folder / "runs.parquet")

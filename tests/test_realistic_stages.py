@@ -3,6 +3,7 @@ responses, sensor noise statistics, quantisation lattice, delay shift, seeds and
 the bumpless start, the ideal stages' bits, the configuration errors, and the realism study on
 shortened runs."""
 
+import dataclasses
 import math
 
 import jax
@@ -317,3 +318,32 @@ def test_realism_study_shortened(tmp_path):
     assert (out / "report.html").is_file()
     ideal = [r for r in rows if r["effect"] == "ideal"]
     assert all(r["status"] == "ok" for r in ideal)
+
+
+def test_batch_saturated_fraction_equals_the_single_run_count(paper, realistic_stages):
+    """run_batch's saturated_fraction (counted on device, the Monte Carlo column) equals
+    hydrolift.runs.saturated_fraction of the single run's trajectory (NumPy, written apart): the
+    share of samples before the fault with |u| > u_max. u_max = 2 V so that Case 1's ADRAC
+    saturates (its |u| reaches ~7 V); with u_max = inf the batch reports NaN (no saturation), as
+    the single-run figure is None."""
+    from hydrolift.batch import run_batch
+    from hydrolift.runs import saturated_fraction
+
+    ps, g = paper
+    sen, act = realistic_stages
+    act2 = dataclasses.replace(act, u_max=2.0)
+    table = np.asarray(hl.case1_reference().evaluate(np.arange(6000) * TS))
+    ctrl = hl.adrac(g, ps.plant, TS)
+    tr = hl.simulate(ctrl, ps.plant, table, disturbance=ps.disturbance, Ts=TS, sensors=sen, actuator=act2, seed=3).to_numpy()
+    want = saturated_fraction(tr, 2.0)
+    assert 0.01 < want < 0.99  # it does saturate, not always
+    keys = jnp.stack([jax.random.PRNGKey(3)])
+    res = run_batch(hl.params.stack([ctrl]), ps.plant, table, None, ps.disturbance, Ts=TS, sensors=sen,
+                    actuators=act2, keys=keys)
+    n = int(res.metrics["valid_samples"][0])
+    assert abs(float(res.metrics["saturated_fraction"][0]) - want) <= 1.0 / n  # one sample at |u| = u_max: round-off
+    none = run_batch(hl.params.stack([ctrl]), ps.plant, table, None, ps.disturbance, Ts=TS, sensors=sen,
+                     actuators=dataclasses.replace(act, u_max=math.inf), keys=keys)
+    assert np.isnan(none.metrics["saturated_fraction"][0])
+    ideal = run_batch(hl.params.stack([ctrl]), ps.plant, table, ps.valve, ps.disturbance, Ts=TS)
+    assert "saturated_fraction" not in ideal.metrics  # the paper's actuator does not saturate

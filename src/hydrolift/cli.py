@@ -381,14 +381,18 @@ def montecarlo_command(ctx, spec, out, workers, scheduler, resume, chunk, force)
         raise ConfigError("--chunk", chunk, "a whole number of runs per chunk >= 1", "command line")
     if resume and force:
         raise ConfigError("--resume", True, "either --resume or --force, not both", "command line")
+    if chunk is None and resume:
+        chunk = mc.resumed_chunk(out)  # --resume continues with the study's own chunk size
     chunk = chunk or mc.DEFAULT_CHUNK
     study = mc.load_study(spec)
     client = cluster = None
     progress = Progress()
     try:
         if scheduler is not None:
-            progress(f"connecting to the Dask scheduler at {scheduler}")
-            client = mc.connect_scheduler(scheduler)  # before anything is written
+            # before anything is written; reported once connected, so that an unreachable
+            # scheduler is the error's one line on stderr
+            client = mc.connect_scheduler(scheduler)
+            progress(f"connected to the Dask scheduler at {scheduler}")
         mc.prepare_output(study, out, chunk=chunk, resume=resume, force=force)
         if workers is not None:
             progress(f"starting a Dask LocalCluster of {workers} worker processes")

@@ -312,7 +312,9 @@ METRICS = (
     "final_samples",
 )
 """Names of the per-run metrics that :func:`run_loop` accumulates on device (see
-:func:`hydrolift.batch.run_batch`)."""
+:func:`hydrolift.batch.run_batch`). With an actuator stage that saturates the command (a
+``u_max`` field, :class:`hydrolift.actuators.ValveActuator`) there is one more,
+``saturated_fraction`` (:func:`hydrolift.runs.saturated_fraction`'s definition)."""
 
 
 def _kahan(acc, value):
@@ -323,21 +325,27 @@ def _kahan(acc, value):
     return t, (t - total) - y
 
 
-def _metrics_init():
+def _metrics_init(saturation: bool = False):
     z = jnp.zeros(())
-    return {
+    m = {
         "max_ae": z, "sum_ae": (z, z), "sum_e2": (z, z), "n": jnp.zeros((), jnp.int32),
         "fin_max_ae": z, "fin_sum_e2": (z, z), "fin_n": jnp.zeros((), jnp.int32),
         "max_au": z, "theta_ok": jnp.ones((), bool),
     }
+    if saturation:
+        m["n_sat"] = jnp.zeros((), jnp.int32)
+    return m
 
 
-def _metrics_update(m, valid, in_final, e_deg, u, theta_ok):
+def _metrics_update(m, valid, in_final, e_deg, u, theta_ok, u_max=None):
     ae = jnp.abs(e_deg)
     ae_v = jnp.where(valid, ae, 0.0)
     e2 = jnp.where(valid, e_deg * e_deg, 0.0)
     fin = valid & in_final
-    return {
+    extra = {}
+    if "n_sat" in m:  # the samples (before a fault) whose command exceeds the saturation, |u| > u_max
+        extra["n_sat"] = m["n_sat"] + (valid & (jnp.abs(u) > u_max)).astype(jnp.int32)
+    return {**extra,
         "max_ae": jnp.maximum(m["max_ae"], ae_v),
         "sum_ae": _kahan(m["sum_ae"], ae_v),
         "sum_e2": _kahan(m["sum_e2"], e2),
@@ -350,13 +358,16 @@ def _metrics_update(m, valid, in_final, e_deg, u, theta_ok):
     }
 
 
-def _metrics_finish(m: Any, first, fault_time, cstate_end):
+def _metrics_finish(m: Any, first, fault_time, cstate_end, u_max=None):
     n = m["n"].astype(float)
     nf = m["fin_n"].astype(float)
     nan = jnp.full((), jnp.nan)
     theta = getattr(cstate_end, "theta_hat", None)
     guard = getattr(cstate_end, "guard_count", None)
-    return {
+    extra = {}
+    if "n_sat" in m:  # NaN without a saturation (u_max = inf) or without a sample before the fault
+        extra["saturated_fraction"] = jnp.where(jnp.isfinite(u_max) & (n > 0), m["n_sat"] / n, nan)
+    return {**extra,
         "max_abs_error_deg": jnp.where(n > 0, m["max_ae"], nan),
         "mean_abs_error_deg": m["sum_ae"][0] / n,
         "rms_error_deg": jnp.sqrt(m["sum_e2"][0] / n),
@@ -424,6 +435,8 @@ def run_loop(controller, plant, sensors, actuator, disturbance, limits, referenc
     record = log_every is not None
     actuated = int(actuator.n_states) > 0  # static: a class attribute of the stage
     auto = substeps == defaults.AUTO_SUBSTEPS
+    # a stage that saturates the command has the field u_max (static: the class has it or not)
+    u_max = getattr(actuator, "u_max", None)
 
     def auto_sample(xs, xa, held, base, consts, rot, live):
         """The plant (and the actuator's continuous states) over one sample by :func:`rk4_auto`,
@@ -531,7 +544,7 @@ def run_loop(controller, plant, sensors, actuator, disturbance, limits, referenc
                 theta_ok = jnp.ones((), bool)
                 for i in range(len(bounds[0])):
                     theta_ok = theta_ok & (th[i] >= bounds[0][i]) & (th[i] <= bounds[1][i])
-            m = _metrics_update(m, valid, k >= final_start, e_deg, u, theta_ok)
+            m = _metrics_update(m, valid, k >= final_start, e_deg, u, theta_ok, u_max)
         rec = None
         if want_record is not False:
             def build(_):
@@ -546,7 +559,7 @@ def run_loop(controller, plant, sensors, actuator, disturbance, limits, referenc
         return LoopCarry(x_next, cstate_next, sstate_next, astate_next, xa_next, first, m, base_next, K), rec
 
     first0 = jnp.full((len(FLAGS),), jnp.inf)
-    m0 = _metrics_init() if metrics else None
+    m0 = _metrics_init(u_max is not None) if metrics else None
     # placeholders of the right shapes (constants: no computation); setup() fills them at k = 0
     shapes = jax.eval_shape(setup, None)
     x_ph, cstate_ph, sstate_ph, astate_ph, xa_ph, base_ph, K_ph = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype),
@@ -595,7 +608,7 @@ def run_loop(controller, plant, sensors, actuator, disturbance, limits, referenc
             xe_true=recs["xe_true"], first_flag_time=first, fault_time=fault_time,
             final_controller_state=cstate_end, Ts=0.0, log_every=every, stage_log=recs["stage_log"],
         )
-    mets = _metrics_finish(m, first, fault_time, cstate_end) if metrics else None
+    mets = _metrics_finish(m, first, fault_time, cstate_end, u_max) if metrics else None
     return traj, mets
 
 

@@ -34,13 +34,14 @@ naming what changed, and runs only the chunks without a ``.parquet``. At the end
 """
 
 from .chunks import Job, WorkerSetup, connect_scheduler, local_cluster, run_chunk, worker_env
-from .driver import RESULT_FILES, finish_study, prepare_output, read_parts, run_study, spearman_drivers, summarise
+from .driver import RESULT_FILES, finish_study, prepare_output, read_parts, resumed_chunk, run_study, spearman_drivers, summarise
 from .spec import DEFAULT_CHUNK, DEFAULT_LANES, METRIC_COLUMNS, STUDY_KEYS, SUMMARY_METRICS, Study, load_study, parse_study, spec_changes, spec_hash
 
 __all__ = [
     "DEFAULT_LANES",
     "RESULT_FILES",
     "prepare_output",
+    "resumed_chunk",
     "read_parts",
     "DEFAULT_CHUNK",
     "METRIC_COLUMNS",

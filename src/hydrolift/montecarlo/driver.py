@@ -21,6 +21,17 @@ RESULT_FILES = ("runs.parquet", "summary.json", "figures", "report.md", "report.
 """What a finished study writes into DIR (besides DIR/parts/)."""
 
 
+def resumed_chunk(out: str | os.PathLike) -> int | None:
+    """The chunk size recorded in ``DIR/parts/study.json`` of the study in ``out`` (what
+    ``--resume`` uses when ``--chunk`` is not given), or None if there is none."""
+    manifest = Path(out) / "parts" / "study.json"
+    try:
+        chunk = json.loads(manifest.read_text(encoding="utf-8")).get("chunk")
+    except (OSError, ValueError):
+        return None
+    return chunk if isinstance(chunk, int) and not isinstance(chunk, bool) and chunk >= 1 else None
+
+
 def prepare_output(study: Study, out: str | os.PathLike, *, chunk: int, resume: bool, force: bool) -> Path:
     """Check DIR before anything runs; returns DIR/parts.
 
