@@ -42,7 +42,7 @@ lanes = 8
 "plant.m"      = {{ dist = "uniform", rel = 0.1 }}
 "plant.beta_e" = {{ dist = "normal", rel_std = 0.05 }}
 "plant.Ct"     = {{ dist = "lognormal", rel_std = 0.3 }}
-"valve.b_r"    = {{ dist = "uniform", low = 0.9, high = 1.1 }}
+"valve.b_r"    = {{ dist = "uniform", low = 1.0, high = 2.0 }}
 "disturbance.d1_amplitude" = {{ dist = "uniform", rel = 0.5 }}
 """
 
@@ -433,7 +433,7 @@ def test_a_dask_worker_that_dies_has_its_chunk_retried_once_then_recorded_failed
     path = tmp_path / "dying.toml"
     path.write_text(f'[montecarlo]\nruns = 8\nseed = {seed}\ncase = 1\nduration_s = 1.0\nlanes = 8\n'
                     f'controllers = ["{Path(__file__).with_name("mc_dying_controller.py")}:DYING"]\n'
-                    '[vary]\n"gains.k1" = { dist = "uniform", low = 150.0, high = 250.0 }\n')
+                    '[vary]\n"gains.k1" = { dist = "uniform", low = 1.0, high = 2.0 }\n')
     proc = subprocess.run([str(HYDROLIFT), "montecarlo", str(path), "--out", str(tmp_path / "o"), "--chunk", "4",
                            "--workers", "2"], cwd=tmp_path, capture_output=True, text=True, timeout=400, check=False,
                           env=dict(env(), HYDROLIFT_TEST_DIE_ABOVE_K1=repr(limit)))
@@ -447,21 +447,26 @@ def test_a_dask_worker_that_dies_has_its_chunk_retried_once_then_recorded_failed
 
 
 def test_a_saturating_actuator_adds_saturated_fraction_to_the_runs():
-    """With the realistic stages (ValveActuator, u_max = 10 V) the chunk's columns include the
-    stage metric saturated_fraction, one share in [0, 1] per run; the paper's ideal stages add none
-    (tests/test_realistic_stages.py checks the count against the single-run definition)."""
+    """With the realistic stages (ValveActuator) and each run's u_max sampled low (1-2 V, so
+    that the first second of Case 1 saturates) the chunk's columns carry saturated_fraction: a
+    share strictly between 0 and 1 per run, larger for the run with the lower u_max (their plants
+    are the same); the paper's ideal stages add no such column (tests/test_realistic_stages.py
+    checks the count against the single-run definition)."""
     import tomllib
 
-    def chunk(extra: str):
-        spec = ('[montecarlo]\nruns = 2\nseed = 2\ncase = 1\nduration_s = 1.0\nlanes = 4\n' + extra +
-                '\n[vary]\n"plant.m" = { dist = "uniform", rel = 0.1 }\n')
-        study = mc.parse_study(tomllib.loads(spec), source="sat.toml")
+    def study_of(extra: str, vary: str):
+        spec = '[montecarlo]\nruns = 2\nseed = 2\ncase = 1\nduration_s = 1.0\nlanes = 4\n' + extra + '\n[vary]\n' + vary
+        return mc.parse_study(tomllib.loads(spec), source="sat.toml")
+
+    def chunk(study):
         return mc.run_chunk(mc.Job(study.job, study.hash, 0, [0, 1], {k: np.asarray(v)[[0, 1]].tolist() for k, v in study.table.items()}))
 
-    real = chunk('params = "realistic"\n')
-    assert len(real["saturated_fraction"]) == 2
-    assert all(0.0 <= f <= 1.0 for f in real["saturated_fraction"])
-    assert "saturated_fraction" not in chunk("")
+    real = study_of('params = "realistic"\n', '"actuator.u_max" = { dist = "uniform", low = 1.0, high = 2.0 }\n')
+    frac = np.asarray(chunk(real)["saturated_fraction"])
+    u_max = np.asarray(real.table["actuator.u_max"])
+    assert frac.shape == (2,) and np.all((0.0 < frac) & (frac < 1.0)), frac
+    assert u_max[0] != u_max[1] and (frac[0] > frac[1]) == (u_max[0] < u_max[1]), (frac, u_max)
+    assert "saturated_fraction" not in chunk(study_of("", '"plant.m" = { dist = "uniform", rel = 0.1 }\n'))
 
 
 def test_resume_without_chunk_takes_the_study_s_own(baseline, tmp_path, capsys):
