@@ -42,7 +42,7 @@ lanes = 8
 "plant.m"      = {{ dist = "uniform", rel = 0.1 }}
 "plant.beta_e" = {{ dist = "normal", rel_std = 0.05 }}
 "plant.Ct"     = {{ dist = "lognormal", rel_std = 0.3 }}
-"valve.b_r"    = {{ dist = "uniform", low = 1.0, high = 2.0 }}
+"valve.b_r"    = {{ dist = "uniform", low = 0.9, high = 1.1 }}
 "disturbance.d1_amplitude" = {{ dist = "uniform", rel = 0.5 }}
 """
 
@@ -433,7 +433,7 @@ def test_a_dask_worker_that_dies_has_its_chunk_retried_once_then_recorded_failed
     path = tmp_path / "dying.toml"
     path.write_text(f'[montecarlo]\nruns = 8\nseed = {seed}\ncase = 1\nduration_s = 1.0\nlanes = 8\n'
                     f'controllers = ["{Path(__file__).with_name("mc_dying_controller.py")}:DYING"]\n'
-                    '[vary]\n"gains.k1" = { dist = "uniform", low = 1.0, high = 2.0 }\n')
+                    '[vary]\n"gains.k1" = { dist = "uniform", low = 150.0, high = 250.0 }\n')
     proc = subprocess.run([str(HYDROLIFT), "montecarlo", str(path), "--out", str(tmp_path / "o"), "--chunk", "4",
                            "--workers", "2"], cwd=tmp_path, capture_output=True, text=True, timeout=400, check=False,
                           env=dict(env(), HYDROLIFT_TEST_DIE_ABOVE_K1=repr(limit)))
