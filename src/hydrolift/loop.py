@@ -27,12 +27,13 @@ import numpy as np
 from . import defaults
 from .controllers.base import parameter_bounds
 from .disturbances import at_phases, at_stage, phase_base, stage_rotations
-from .geometry import arm_geometry, gravity_cosine
+from .geometry import arm_geometry
 from .params import PlantParams
 from .plant import PlantArgs, PlantConstants, equilibrium_state, field_terms, plant_constants
-from .reduced import g2_from_volumes, g3_from_volumes, g4_from_volumes, theta_true, x3_from_pressures
+from .reduced import lumped_truth, theta_true
 from .substeps import auto_rotations, rk4_auto, substep_count
 from .trajectory import FATAL_FLAGS, FLAGS, Limits, Trajectory
+from .trig import once, single_evaluation
 
 __all__ = [
     "LoopCarry",
@@ -227,34 +228,9 @@ def rk4_steps(x, base, Ts, substeps: int, kx, opening, consts, disturbance, rot,
     return x, slope, terms
 
 
-def lumped_truth(x, xdot, u, plant, theta, terms, rotation=None):
-    """True lumped disturbances of (17) at (t, x, u): model residuals with the true theta (D13).
-
-    ``rotation``: ``(sin, cos)`` of ``beta0 - q0`` (the run's :class:`~hydrolift.plant.PlantConstants`
-    hold them), computed here when not given.
-
-    ``xdot`` is the plant's vector field at (t, x) with the held spool opening, ``theta`` the
-    true theta (:func:`hydrolift.reduced.theta_true`), ``terms`` the plant's
-    :class:`~hydrolift.plant.FieldTerms` at x (the geometry, computed once for both).
-    """
-    if rotation is None:
-        rotation = (jnp.sin(plant.beta0 - plant.q0), jnp.cos(plant.beta0 - plant.q0))
-    x2 = x[1]
-    lever, V1, V2, sf = terms.lever, terms.V1, terms.V2, terms.friction
-    g1 = plant.g * plant.L4 * gravity_cosine(terms.sin_q, terms.cos_q, rotation[0], rotation[1])
-    x3 = x3_from_pressures(x[2], x[3], plant)
-    x3dot = x3_from_pressures(xdot[2], xdot[3], plant)  # linear in (P1, P2)
-    theta_phi2 = theta[0] * -g1 + theta[1] * -x2 + theta[2] * -sf
-    xe1 = xdot[1] - lever * x3 - theta_phi2
-    f3 = (g2_from_volumes(u >= 0.0, x3, V1, V2, plant) * u, -g3_from_volumes(lever, V1, V2, x2, plant),
-          -g4_from_volumes(V1, V2, x3, plant))
-    xe2 = x3dot - (theta[3] * f3[0] + theta[4] * f3[1] + theta[5] * f3[2])
-    return jnp.stack([xe1, xe2])
-
-
 def _volumes(q, c: PlantConstants):
     """Chamber volumes at angle q (below eq. 4), with the vector field's arithmetic."""
-    g = arm_geometry(q, c.geometry)
+    g = arm_geometry(q, c.geometry, one=once(c.one))
     return g.V1, g.V2
 
 
@@ -420,6 +396,15 @@ def run_loop(controller, plant, sensors, actuator, disturbance, limits, referenc
     (Trajectory or None, dict or None)
         The recorded trajectory (``Ts`` not yet set) and the metrics.
     """
+    # the adaptive loop evaluates each trig kernel once; the fixed-count loop keeps the trace of
+    # the verified implementation, bit for bit (hydrolift.trig.single_evaluation)
+    with single_evaluation(substeps == defaults.AUTO_SUBSTEPS):
+        return _run_loop(controller, plant, sensors, actuator, disturbance, limits, reference, x0, Ts, key,
+                         substeps, log_every, metrics, final_fraction)
+
+
+def _run_loop(controller, plant, sensors, actuator, disturbance, limits, reference, x0, Ts, key, substeps,
+              log_every, metrics, final_fraction):
     n = reference.shape[0]
     every = 1 if log_every is None else log_every
     n_blocks = -(-n // every)
@@ -518,7 +503,7 @@ def run_loop(controller, plant, sensors, actuator, disturbance, limits, referenc
         else:
             xn, slope, terms = rk4_steps(xs, base, Ts, substeps, plant.kt * x_v, x_v >= 0.0, consts, disturbance, rot)
             xa_next = xa
-        base_next = phase_base((k + 1) * Ts, disturbance, polynomial=auto)
+        base_next = phase_base((k + 1) * Ts, disturbance, polynomial=auto, one=consts.one)
         x_next = jnp.stack(xn)
         in_run = k < n  # padded samples do not raise flags
         # the state reached at t + Ts is checked then (its chamber volumes are those of the next

@@ -21,7 +21,7 @@ from .disturbances import Disturbances, disturbances
 from .errors import ConfigError
 from .geometry import GeometryConstants, arm_geometry, geometry_constants, gravity_cosine
 from .params import DisturbanceParams, PlantParams, pytree_dataclass
-from .trig import atan
+from .trig import atan, once
 
 __all__ = [
     "PlantArgs",
@@ -276,7 +276,7 @@ def field_terms(q, qdot, P1, P2, d1, d21, d22, kx, opening, c: PlantConstants):
     g = arm_geometry(q, c.geometry, one=c.one)
     sq, cq, lever, V1, V2 = g.sin_q, g.cos_q, g.lever, g.V1, g.V2
     cos_gravity = gravity_cosine(sq, cq, c.sin_b, c.cos_b)
-    friction = 2.0 / jnp.pi * atan(c.Sf_slope * qdot)
+    friction = 2.0 / jnp.pi * atan(c.Sf_slope * qdot, once(c.one))
     A1, A2 = c.geometry.A1, c.geometry.A2
     torque = lever * (P1 * A1 - P2 * A2) - c.mgL4 * cos_gravity - c.B * qdot - c.Af * friction + d1
     dp1 = jnp.where(opening, c.Ps - P1, P1 - c.Pr)

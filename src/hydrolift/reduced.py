@@ -13,10 +13,12 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from .geometry import gravity_cosine
 from .params import PlantParams
 from .plant import chamber_volumes, friction_shape, regularised_sqrt, stroke_gradient
 
 __all__ = [
+    "lumped_truth",
     "theta_true",
     "x3_from_pressures",
     "pressures_from_x3",
@@ -287,3 +289,28 @@ def x3dot_model(theta, u, x1, x2, x3, p: PlantParams):
         PlantParams (the model).
     """
     return theta @ phi3(u, x1, x2, x3, p)
+
+
+def lumped_truth(x, xdot, u, plant, theta, terms, rotation=None):
+    """True lumped disturbances of (17) at (t, x, u): model residuals with the true theta (D13).
+
+    ``rotation``: ``(sin, cos)`` of ``beta0 - q0`` (the run's :class:`~hydrolift.plant.PlantConstants`
+    hold them), computed here when not given.
+
+    ``xdot`` is the plant's vector field at (t, x) with the held spool opening, ``theta`` the
+    true theta (:func:`hydrolift.reduced.theta_true`), ``terms`` the plant's
+    :class:`~hydrolift.plant.FieldTerms` at x (the geometry, computed once for both).
+    """
+    if rotation is None:
+        rotation = (jnp.sin(plant.beta0 - plant.q0), jnp.cos(plant.beta0 - plant.q0))
+    x2 = x[1]
+    lever, V1, V2, sf = terms.lever, terms.V1, terms.V2, terms.friction
+    g1 = plant.g * plant.L4 * gravity_cosine(terms.sin_q, terms.cos_q, rotation[0], rotation[1])
+    x3 = x3_from_pressures(x[2], x[3], plant)
+    x3dot = x3_from_pressures(xdot[2], xdot[3], plant)  # linear in (P1, P2)
+    theta_phi2 = theta[0] * -g1 + theta[1] * -x2 + theta[2] * -sf
+    xe1 = xdot[1] - lever * x3 - theta_phi2
+    f3 = (g2_from_volumes(u >= 0.0, x3, V1, V2, plant) * u, -g3_from_volumes(lever, V1, V2, x2, plant),
+          -g4_from_volumes(V1, V2, x3, plant))
+    xe2 = x3dot - (theta[3] * f3[0] + theta[4] * f3[1] + theta[5] * f3[2])
+    return jnp.stack([xe1, xe2])

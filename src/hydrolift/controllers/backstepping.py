@@ -23,7 +23,7 @@ import jax.numpy as jnp
 
 from ..geometry import arm_geometry, geometry_constants, gravity_cosine
 from ..reduced import g2_from_volumes
-from ..trig import atan, sincos
+from ..trig import atan, once, sincos
 
 __all__ = ["projection", "projected_update", "model_terms", "alpha1_terms", "alpha2_scalars", "phi2_scalars",
            "tau_terms", "tau_terms_phi3", "control_division"]
@@ -73,10 +73,11 @@ def model_terms(p, x1, x2):
     -------
     (ArmGeometry, g1, S_f)
     """
-    geom = arm_geometry(x1, geometry_constants(p), one=p.A1 / p.A1)
-    s0, c0 = sincos(p.beta0 - p.q0)
+    one = p.A1 / p.A1
+    geom = arm_geometry(x1, geometry_constants(p), one=one)
+    s0, c0 = sincos(p.beta0 - p.q0, once(one))
     g1 = p.g * p.L4 * gravity_cosine(geom.sin_q, geom.cos_q, s0, c0)  # eq. (10): g L4 cos(x1 + beta0)
-    sf = 2.0 / jnp.pi * atan(p.Sf_slope * x2)
+    sf = 2.0 / jnp.pi * atan(p.Sf_slope * x2, once(one))
     return geom, g1, sf
 
 
