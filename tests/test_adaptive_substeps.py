@@ -26,7 +26,7 @@ from hydrolift import defaults
 from hydrolift.disturbances import at_phases, phase_base, stage_rotations
 from hydrolift.loop import rk4_steps
 from hydrolift.plant import PlantArgs, field_terms, orifice_root, plant_constants, vector_field
-from hydrolift.substeps import auto_rotations, orifice_slope, rk4_auto, substep_count
+from hydrolift.substeps import advance_phases, auto_rotations, one_step_suffices, orifice_slope, rk4_auto, substep_count
 
 TS = defaults.TS_S
 
@@ -96,8 +96,67 @@ def test_the_substep_count_bounds_the_plants_fastest_pole(paper):
         assert int(substep_count(xs, rates, terms, abs(paper.plant.kt * x_v), x_v >= 0.0, c, TS)) == 1
 
 
+def test_the_one_step_shortcut_gives_the_formula_s_count(paper):
+    """substep_count skips its formula where one_step_suffices (an upper bound of the poles meets
+    both conditions with a margin). At random states, openings and transition pressures, in
+    which both outcomes occur often, the count with the shortcut equals the formula's, and the
+    shortcut is taken only where the formula gives 1; with p_t = 0 (unbounded slope) never."""
+    rng = np.random.default_rng(23)
+    taken = formula_one = 0
+    for i in range(400):
+        pt = [1e5, 1e4, 3e5, 0.0][i % 4]
+        plant = paper.plant.replace(p_transition=pt)
+        c = plant_constants(plant)
+        q = rng.uniform(0.0, np.radians(60.0 if i % 2 else 5.0))  # small V1: the large poles
+        P1, P2 = rng.uniform(plant.Pr, plant.Ps, 2)
+        x_v = rng.choice([rng.uniform(-0.5, 0.5), rng.uniform(-4.0, 4.0), rng.uniform(-40.0, 40.0)])
+        if i % 3 == 1:  # near the edge the opening connects chamber 1 to (the laminar pole)
+            edge = abs(rng.normal(0.0, 3 * max(pt, 1e4)))
+            P1 = plant.Ps - edge if x_v >= 0 else plant.Pr + edge
+        xs = (jnp.asarray(q), jnp.asarray(rng.normal(0.0, 0.05)), jnp.asarray(P1), jnp.asarray(P2))
+        kx = plant.kt * x_v
+        rates, terms = field_terms(*xs, 0.0, 0.0, 0.0, kx, x_v >= 0.0, c)
+        extra = [0.0, 0.0, 1500.0][i % 3]
+        ok = bool(one_step_suffices(rates, terms, abs(kx), c, TS, extra))
+        n_formula = int(substep_count(xs, rates, terms, abs(kx), x_v >= 0.0, c, TS, extra, branch=False))
+        n = int(substep_count(xs, rates, terms, abs(kx), x_v >= 0.0, c, TS, extra))
+        assert n == n_formula, (i, n, n_formula)
+        if ok:
+            taken += 1
+            assert n_formula == 1, i
+        formula_one += n_formula == 1
+        if pt == 0.0:
+            assert not ok
+    assert taken > 150 and formula_one - taken > 50 and 400 - formula_one > 40, (taken, formula_one)
+
+
+def test_the_phase_rotation_stays_within_1e13_of_the_sinusoids(paper):
+    """The adaptive loop advances the disturbances' phases by one rotation per sample and takes
+    them afresh every AUTO_PHASE_ANCHOR samples. Over one such period, from a start at t = 3.1 s,
+    the rotated (sin, cos) stay within 1e-13 of NumPy's sin and cos of omega t + phase (and the
+    drift is real: more than 1e-17)."""
+    from hydrolift.disturbances import components
+
+    dist, t0 = paper.disturbance, 3.1
+    rot = auto_rotations(dist, TS, 4)
+    m = defaults.AUTO_PHASE_ANCHOR
+
+    def body(ph, _):
+        nxt = advance_phases(ph, rot)
+        return nxt, jnp.stack([jnp.stack(p) for p in nxt])
+
+    _, rows = jax.lax.scan(body, phase_base(t0, dist, polynomial=True), None, length=m)
+    t = t0 + TS * np.arange(1, m + 1)
+    err = 0.0
+    for i, sinus in enumerate(components(dist)):
+        arg = float(sinus.frequency) * t + float(sinus.phase)
+        err = max(err, np.abs(np.asarray(rows[:, i, 0]) - np.sin(arg)).max(), np.abs(np.asarray(rows[:, i, 1]) - np.cos(arg)).max())
+    assert 1e-17 < err < 1e-13, err
+
+
+@pytest.mark.parametrize("branch", [True, False])
 @pytest.mark.parametrize("n", [1, 3, 4])
-def test_adaptive_rk4_with_a_forced_count_equals_the_fixed_count_rk4(paper, n):
+def test_adaptive_rk4_with_a_forced_count_equals_the_fixed_count_rk4(paper, n, branch):
     plant, dist = paper.plant, paper.disturbance
     c = plant_constants(plant)
     x = (jnp.asarray(0.2), jnp.asarray(0.03), jnp.asarray(1.3e7), jnp.asarray(4e6))
@@ -111,7 +170,8 @@ def test_adaptive_rk4_with_a_forced_count_equals_the_fixed_count_rk4(paper, n):
 
     d0 = at_phases(base, dist)
     slope = f(x, d0)
-    auto = rk4_auto(x, base, TS, jnp.asarray(n, jnp.int32), slope, f, dist, auto_rotations(dist, TS, 8))
+    # branch: n = 1 in its own cond, with h = Ts and the first rotations as constants
+    auto = rk4_auto(x, base, TS, jnp.asarray(n, jnp.int32), slope, f, dist, auto_rotations(dist, TS, 8), branch=branch)
     np.testing.assert_allclose(np.asarray(slope), np.asarray(slope_f), rtol=1e-15)
     np.testing.assert_allclose(np.asarray(auto), np.asarray(fixed), rtol=2e-14, atol=0)
 

@@ -278,6 +278,35 @@ def test_batch_of_one_and_shared_arguments():
     assert flagged["fault"] is None and flagged["valid_samples"] == 200
 
 
+def test_single_evaluation_places_divisions_that_change_no_bit():
+    """hydrolift.trig.single_evaluation(True) (the adaptive loop's trace) divides the polynomials,
+    the results and atan by a traced 1.0 so that XLA evaluates each once. x / 1 = x exactly, so
+    evaluated op by op (no fusion, no contraction) both traces give the same bits as the plain
+    kernels; and ``once`` hands the 1.0 on only inside the context."""
+    from hydrolift.trig import atan, once, sincos, sincos_kernel, single_evaluation
+
+    rng = np.random.default_rng(5)
+    x = jnp.asarray(np.concatenate([rng.uniform(-20.0, 20.0, 20_000), [0.0, -0.0, np.pi / 2, 1e5]]))
+    one = jnp.asarray(3.0) / jnp.asarray(3.0)
+    plain_s, plain_c = (np.asarray(v) for v in sincos_kernel(x))
+    with jax.disable_jit():
+        for enabled in (True, False):
+            with single_evaluation(enabled):
+                assert (once(one) is one) is enabled
+                s, c = sincos(x, one)
+                a = atan(30.0 * x, once(one))
+            np.testing.assert_array_equal(np.asarray(s), plain_s)
+            np.testing.assert_array_equal(np.asarray(c), plain_c)
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(atan(30.0 * x)))
+        # and the derivatives are the analytic ones under both traces
+        for enabled in (True, False):
+            with single_evaluation(enabled):
+                ds = jax.grad(lambda v: sincos(v, one)[0])(0.7)
+                dc = jax.grad(lambda v: sincos(v, one)[1])(0.7)
+            assert float(ds) == float(np.cos(0.7)) and abs(float(dc) + np.sin(0.7)) <= 1e-16
+    assert once(one) is None  # outside the context: the verified trace
+
+
 def test_arithmetic_sin_cos_atan_are_within_one_ulp_of_libm():
     """The vector field and the controller use sin, cos and arctan written in jnp arithmetic
     (hydrolift.trig.sincos, atan: fdlibm and Cephes algorithms), which XLA vectorises over a

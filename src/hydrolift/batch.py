@@ -157,7 +157,7 @@ def _batch_function(in_axes: tuple, substeps: int, log_every: int | None, final_
         if default_x0:
             xi = None  # the arm at rest at x1d(0), computed inside the loop kernel (hydrolift.loop.run_loop)
         return run_loop(c, p, s, a, d, lim, r, xi, Ts, key, substeps=substeps, log_every=log_every, metrics=True,
-                        final_fraction=final_fraction)
+                        final_fraction=final_fraction, batched=True)
 
     vm = jax.vmap(one, in_axes=(ax_c, ax_p, ax_r, ax_s, ax_a, ax_d, ax_l, None if default_x0 else ax_x, None, ax_k))
     if n_dev <= 1:

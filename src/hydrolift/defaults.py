@@ -6,7 +6,8 @@ Changing one here changes it everywhere (the reproduction's numbers depend on ``
 
 from __future__ import annotations
 
-__all__ = ["TS_S", "SUBSTEPS", "FIXED_SUBSTEPS", "AUTO_SUBSTEPS", "AUTO_STEP_BOUND", "AUTO_PRESSURE_TOL", "AUTO_MAX_SUBSTEPS", "FINAL_FRACTION",
+__all__ = ["TS_S", "SUBSTEPS", "FIXED_SUBSTEPS", "AUTO_SUBSTEPS", "AUTO_STEP_BOUND", "AUTO_PRESSURE_TOL", "AUTO_MAX_SUBSTEPS", "AUTO_PHASE_ANCHOR",
+           "FINAL_FRACTION",
            "DEAD_ZONE_WINDOW_S", "SENSITIVITY_WINDOWS_S", "SEED",
            "MONTECARLO_LANES", "MONTECARLO_CHUNK"]
 
@@ -36,6 +37,11 @@ AUTO_PRESSURE_TOL = 10.0
 
 AUTO_MAX_SUBSTEPS = 32
 """Adaptive substeps: the most RK4 steps in one sample (the convergence study's reference n)."""
+
+AUTO_PHASE_ANCHOR = 1024
+"""Adaptive substeps: the disturbances' phases advance by one rotation per sample, and every this
+many samples they are evaluated afresh (:func:`hydrolift.trig.sincos` of ``omega t + phase``), so
+that the rotations' round-off (about 1e-16 per sample) cannot accumulate beyond ~1e-13."""
 
 FINAL_FRACTION = 0.25
 """Share of a run, at its end, over which the "final" metrics are taken."""

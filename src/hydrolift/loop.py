@@ -31,7 +31,7 @@ from .geometry import arm_geometry
 from .params import PlantParams
 from .plant import PlantArgs, PlantConstants, equilibrium_state, field_terms, plant_constants
 from .reduced import lumped_truth, theta_true
-from .substeps import auto_rotations, rk4_auto, substep_count
+from .substeps import advance_phases, auto_rotations, rk4_auto, substep_count
 from .trajectory import FATAL_FLAGS, FLAGS, Limits, Trajectory
 from .trig import once, single_evaluation
 
@@ -362,7 +362,8 @@ def _metrics_finish(m: Any, first, fault_time, cstate_end, u_max=None):
 
 
 def run_loop(controller, plant, sensors, actuator, disturbance, limits, reference, x0, Ts, key, *, substeps: int,
-             log_every: int | None, metrics: bool, final_fraction: float = defaults.FINAL_FRACTION):
+             log_every: int | None, metrics: bool, final_fraction: float = defaults.FINAL_FRACTION,
+             batched: bool = False):
     """One closed-loop run as a single ``lax.scan`` (traceable: jit it, vmap it).
 
     Parameters
@@ -390,21 +391,26 @@ def run_loop(controller, plant, sensors, actuator, disturbance, limits, referenc
         Accumulate the run's metrics (:data:`METRICS`) in the carry (static).
     final_fraction : float
         Share of the samples at the end over which the final-window metrics are taken (static).
+    batched : bool
+        True where the function is traced under ``vmap`` (static): the adaptive loop then has
+        no per-run ``lax.cond`` (``vmap`` evaluates both sides: :func:`hydrolift.substeps.substep_count`)
+        and keeps the trig kernels' verified trace, with which a run's result does not depend on
+        its lane (:func:`hydrolift.trig.single_evaluation`). Results agree to round-off.
 
     Returns
     -------
     (Trajectory or None, dict or None)
         The recorded trajectory (``Ts`` not yet set) and the metrics.
     """
-    # the adaptive loop evaluates each trig kernel once; the fixed-count loop keeps the trace of
-    # the verified implementation, bit for bit (hydrolift.trig.single_evaluation)
-    with single_evaluation(substeps == defaults.AUTO_SUBSTEPS):
+    # one evaluation of each trig kernel in a single adaptive run; the verified trace (bit for
+    # bit) at a fixed count, and in a batch, where the other made a run depend on its lane
+    with single_evaluation(substeps == defaults.AUTO_SUBSTEPS and not batched):
         return _run_loop(controller, plant, sensors, actuator, disturbance, limits, reference, x0, Ts, key,
-                         substeps, log_every, metrics, final_fraction)
+                         substeps, log_every, metrics, final_fraction, batched)
 
 
 def _run_loop(controller, plant, sensors, actuator, disturbance, limits, reference, x0, Ts, key, substeps,
-              log_every, metrics, final_fraction):
+              log_every, metrics, final_fraction, batched):
     n = reference.shape[0]
     every = 1 if log_every is None else log_every
     n_blocks = -(-n // every)
@@ -438,9 +444,10 @@ def _run_loop(controller, plant, sensors, actuator, disturbance, limits, referen
             f_full = held_field(plant.kt * held, held >= 0.0, consts)
             x0s, x_v0, kx_bound, extra = xs, held, jnp.abs(plant.kt * held), 0.0
         slope, terms = f_full(x0s, d0)
-        n_k = substep_count(x0s, slope, terms, kx_bound, x_v0 >= 0.0, consts, Ts, extra)
+        n_k = substep_count(x0s, slope, terms, kx_bound, x_v0 >= 0.0, consts, Ts, extra, branch=not batched)
         n_k = jnp.where(live, n_k, 1)
-        xn = rk4_auto(x0s, base, Ts, n_k, slope, lambda xi, d: f_full(xi, d)[0], disturbance, rot, consts.one)
+        xn = rk4_auto(x0s, base, Ts, n_k, slope, lambda xi, d: f_full(xi, d)[0], disturbance, rot, consts.one,
+                      branch=not batched)
         return xn, slope, terms, n_k
 
     def setup(_):
@@ -503,7 +510,14 @@ def _run_loop(controller, plant, sensors, actuator, disturbance, limits, referen
         else:
             xn, slope, terms = rk4_steps(xs, base, Ts, substeps, plant.kt * x_v, x_v >= 0.0, consts, disturbance, rot)
             xa_next = xa
-        base_next = phase_base((k + 1) * Ts, disturbance, polynomial=auto, one=consts.one)
+        if auto:
+            # the phases at (k + 1) Ts: one rotation by omega Ts (6 operations a sinusoid instead
+            # of a sine and cosine), afresh every AUTO_PHASE_ANCHOR samples (defaults)
+            base_next = jax.lax.cond((k + 1) % defaults.AUTO_PHASE_ANCHOR == 0,
+                                     lambda _: phase_base((k + 1) * Ts, disturbance, polynomial=True, one=consts.one),
+                                     lambda _: advance_phases(base, rot), None)
+        else:
+            base_next = phase_base((k + 1) * Ts, disturbance)
         x_next = jnp.stack(xn)
         in_run = k < n  # padded samples do not raise flags
         # the state reached at t + Ts is checked then (its chamber volumes are those of the next

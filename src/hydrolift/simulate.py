@@ -57,9 +57,9 @@ def default_key(seed: int = 0):
 
 
 def _run_impl(controller, plant, sensors, actuator, disturbance, limits, reference, x0, Ts, key, *, substeps: int,
-              log_every: int):
+              log_every: int, batched: bool = False):
     traj, _ = run_loop(controller, plant, sensors, actuator, disturbance, limits, reference, x0, Ts, key,
-                       substeps=substeps, log_every=log_every, metrics=False)
+                       substeps=substeps, log_every=log_every, metrics=False, batched=batched)
     return traj
 
 
@@ -94,7 +94,7 @@ def _batch_run_function(in_axes: tuple, substeps: int, log_every: int, top_level
     ax_c, ax_p, ax_r, ax_s, ax_a, ax_d, ax_l, ax_x, ax_k = in_axes
 
     def one(c, p, r, s, a, d, lim, xi, Ts, key):
-        return _run_impl(c, p, s, a, d, lim, r, xi, Ts, key, substeps=substeps, log_every=log_every)
+        return _run_impl(c, p, s, a, d, lim, r, xi, Ts, key, substeps=substeps, log_every=log_every, batched=True)
 
     vm = jax.vmap(one, in_axes=(ax_c, ax_p, ax_r, ax_s, ax_a, ax_d, ax_l, ax_x, None, ax_k))
     return jax.jit(vm, compiler_options=COMPILER_OPTIONS) if top_level else jax.jit(vm)

@@ -20,7 +20,8 @@ from . import defaults
 from .disturbances import at_phases, components, phase_base
 from .plant import PlantArgs, field_terms, plant_constants
 
-__all__ = ["auto_rotations", "orifice_slope", "substep_count", "rk4_auto", "rk4_sample_auto"]
+__all__ = ["auto_rotations", "rotate_phase", "advance_phases", "orifice_slope", "substep_count", "one_step_suffices",
+           "ONE_STEP_MARGIN", "rk4_auto", "rk4_sample_auto"]
 
 
 def auto_rotations(d, Ts, n_max: int):
@@ -47,6 +48,35 @@ def auto_rotations(d, Ts, n_max: int):
     return jnp.stack(out)
 
 
+def rotate_phase(phase, cos_b, sin_b):
+    """``(sin, cos)`` of a phase advanced by an angle b, from ``(sin, cos)`` of the phase and of b
+    (the addition formulas).
+
+    Parameters
+    ----------
+    phase : (sin, cos)
+        of the phase.
+    cos_b, sin_b
+        of the angle b.
+    """
+    S, C = phase
+    return S * cos_b + C * sin_b, C * cos_b - S * sin_b
+
+
+def advance_phases(phases, rot):
+    """The disturbances' phases one sample later: each rotated by ``omega Ts`` (the n = 1 column
+    of :func:`auto_rotations`).
+
+    Parameters
+    ----------
+    phases : tuple of (sin, cos)
+        at the sample instant (:func:`hydrolift.disturbances.phase_base`).
+    rot : (3, 4, n_max) array
+        :func:`auto_rotations`.
+    """
+    return tuple(rotate_phase(p, rot[i, 2, 0], rot[i, 3, 0]) for i, p in enumerate(phases))
+
+
 def orifice_slope(dp, pt2):
     """``d/d dp`` of the orifice root ``dp / (dp^2 + p_t^2)^(1/4)`` (D3):
     ``(dp^2/2 + p_t^2) / (dp^2 + p_t^2)^(5/4)``; +inf at ``dp = p_t = 0`` (the turbulent law's
@@ -66,7 +96,7 @@ def orifice_slope(dp, pt2):
 
 def substep_count(x, slope, terms, kx_bound, opening, consts, Ts, extra_rate=0.0, *,
                   bound: float = defaults.AUTO_STEP_BOUND, n_max: int = defaults.AUTO_MAX_SUBSTEPS,
-                  tol: float = defaults.AUTO_PRESSURE_TOL):
+                  tol: float = defaults.AUTO_PRESSURE_TOL, branch: bool = True):
     """RK4 steps for the sample from x: the smallest n in [1, n_max] that is stable with a margin,
     ``(Ts/n) lambda <= bound``, and accurate, an estimated pressure error of at most ``tol``.
 
@@ -109,7 +139,73 @@ def substep_count(x, slope, terms, kx_bound, opening, consts, Ts, extra_rate=0.0
         the most steps.
     tol : float
         the largest estimated pressure error over the sample, Pa.
+    branch : bool
+        Skip the formula (a ``lax.cond``) where :func:`one_step_suffices`; False for a function
+        traced under ``vmap``, where a cond with a batched predicate evaluates both branches.
+        The count is the same either way.
     """
+    if not branch:
+        return _count(x, slope, terms, kx_bound, opening, consts, Ts, extra_rate, bound, n_max, tol)
+    return jax.lax.cond(one_step_suffices(slope, terms, kx_bound, consts, Ts, extra_rate, bound=bound, tol=tol),
+                        lambda _: jnp.ones((), jnp.int32),
+                        lambda _: _count(x, slope, terms, kx_bound, opening, consts, Ts, extra_rate, bound, n_max, tol),
+                        None)
+
+
+ONE_STEP_MARGIN = 0.999
+""":func:`one_step_suffices` asks ``Ts Lambda <= 0.999 bound`` and the accuracy estimate below
+0.999 ^ 4 of its limit: the bound's round-off (~1e-15) cannot then disagree with the formula's."""
+
+
+def one_step_suffices(slope, terms, kx_bound, consts, Ts, extra_rate=0.0, *, bound: float = defaults.AUTO_STEP_BOUND,
+                      tol: float = defaults.AUTO_PRESSURE_TOL):
+    """Whether :func:`substep_count` is 1, decided from an upper bound of each chamber's pole.
+
+    The orifice slope ``r'(dp) = (dp^2/2 + p_t^2) / (dp^2 + p_t^2)^(5/4)`` decreases with
+    ``|dp|`` (its derivative in ``dp^2`` is ``-(dp^2/8 + 3 p_t^2/4) / (dp^2 + p_t^2)^(9/4)``), so
+    ``Lambda_i = |beta_e / V_i| (Ct + k_t |x_v| p_t^(-1/2))`` bounds the pole lambda_i of
+    :func:`substep_count` at any drop. Where ``Ts Lambda`` (with ``extra_rate``) is within
+    ``bound`` and ``(Ts Lambda_i)^4 Ts |Pdot_i| / (120 tol) <= 1`` for both chambers (the
+    accuracy condition raised to the 4th power), both conditions hold for lambda too and one step
+    is enough. Both are asked with the margin :data:`ONE_STEP_MARGIN`. No root and one division
+    per chamber, against the formula's three roots and two divisions. False where p_t = 0 (the
+    turbulent law: the slope is unbounded) or a value is NaN.
+
+    Parameters
+    ----------
+    slope : tuple
+        ``f(t, x)``, the first RK4 stage (the pressure rates).
+    terms : FieldTerms
+        the field terms at x (the chamber volumes).
+    kx_bound
+        a bound on ``k_t |x_v|`` over the sample.
+    consts : PlantConstants
+        the run's plant constants.
+    Ts
+        sample time, s.
+    extra_rate
+        a further pole magnitude to respect, 1/s.
+    bound : float
+        the largest h lambda.
+    tol : float
+        the largest estimated pressure error over the sample, Pa.
+    """
+    c = consts
+    slope_max = 1.0 / jnp.sqrt(jnp.sqrt(c.pt2))  # r'(0) = p_t^(-1/2); inf at p_t = 0
+    lam1 = jnp.abs(c.beta_e / terms.V1) * (c.Ct + kx_bound * slope_max)
+    lam2 = jnp.abs(c.beta_e / terms.V2) * (c.Ct + kx_bound * slope_max)
+
+    def accuracy4(lam, rate):  # (Ts lambda)^4 Ts |Pdot| / (120 tol)
+        q = Ts * lam
+        return (q * q) * (q * q) * (Ts * jnp.abs(rate) / (120.0 * tol))
+
+    m4 = ONE_STEP_MARGIN**4
+    return ((Ts * jnp.maximum(jnp.maximum(lam1, lam2), extra_rate) <= ONE_STEP_MARGIN * bound)
+            & (accuracy4(lam1, slope[2]) <= m4) & (accuracy4(lam2, slope[3]) <= m4))
+
+
+def _count(x, slope, terms, kx_bound, opening, consts, Ts, extra_rate, bound, n_max, tol):
+    """The formula of :func:`substep_count`."""
     c = consts
     P1, P2 = x[2], x[3]
     dp1 = jnp.abs(jnp.where(opening, c.Ps - P1, P1 - c.Pr))
@@ -130,7 +226,7 @@ def substep_count(x, slope, terms, kx_bound, opening, consts, Ts, extra_rate=0.0
     return need.astype(jnp.int32)
 
 
-def rk4_auto(x, base, Ts, n, slope, f, disturbance, rot, one=1.0):
+def rk4_auto(x, base, Ts, n, slope, f, disturbance, rot, one=1.0, *, branch: bool = True):
     """``n`` RK4 steps of ``h = Ts/n`` over one sample (n traced), from x whose first stage
     ``slope = f(x, d(t))`` is given.
 
@@ -159,36 +255,45 @@ def rk4_auto(x, base, Ts, n, slope, f, disturbance, rot, one=1.0):
     one
         1.0, traced (the state after each step is divided by it: a fusion boundary, as in
         :func:`rk4_steps`).
+    branch : bool
+        Take n = 1 (the common case) in a ``lax.cond`` of its own, with ``h = Ts`` and the
+        rotations' first column as constants of the step, not selected by n (the same
+        arithmetic: ``Ts / 1 = Ts``); False under ``vmap``, where both branches would be
+        evaluated (:func:`substep_count`).
     """
-    h = Ts / n.astype(float)
-    r = jax.lax.dynamic_index_in_dim(rot, n - 1, axis=2, keepdims=False)  # (3, 4)
-
-    def rotate(ph, i, by):
-        S, C = ph
-        cb, sb = r[i, by], r[i, by + 1]
-        return S * cb + C * sb, C * cb - S * sb
-
     def dist(phases):
         return at_phases(phases, disturbance)
 
-    def step(x, k1, ph):
-        mid = tuple(rotate(p, i, 0) for i, p in enumerate(ph))
-        end = tuple(rotate(p, i, 2) for i, p in enumerate(ph))
-        dm = dist(mid)
-        k2 = f(tuple(a + 0.5 * h * b for a, b in zip(x, k1)), dm)
-        k3 = f(tuple(a + 0.5 * h * b for a, b in zip(x, k2)), dm)
-        k4 = f(tuple(a + h * b for a, b in zip(x, k3)), dist(end))
-        xn = tuple((a + (h / 6.0) * (b1 + 2.0 * b2 + 2.0 * b3 + b4)) / one for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4))
-        return xn, end
+    def make_step(h, r):  # one RK4 step of h; r: the rotations (3, 4) for h
+        def rotate(ph, i, by):
+            return rotate_phase(ph, r[i, by], r[i, by + 1])
 
-    x1, ph1 = step(x, slope, base)
+        def step(x, k1, ph):
+            mid = tuple(rotate(p, i, 0) for i, p in enumerate(ph))
+            end = tuple(rotate(p, i, 2) for i, p in enumerate(ph))
+            dm = dist(mid)
+            k2 = f(tuple(a + 0.5 * h * b for a, b in zip(x, k1)), dm)
+            k3 = f(tuple(a + 0.5 * h * b for a, b in zip(x, k2)), dm)
+            k4 = f(tuple(a + h * b for a, b in zip(x, k3)), dist(end))
+            xn = tuple((a + (h / 6.0) * (b1 + 2.0 * b2 + 2.0 * b3 + b4)) / one for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4))
+            return xn, end
+        return step
 
-    def more(i, carry):
-        xi, ph = carry
-        return step(xi, f(xi, dist(ph)), ph)
+    def general(_):  # n steps of Ts / n
+        step = make_step(Ts / n.astype(float), jax.lax.dynamic_index_in_dim(rot, n - 1, axis=2, keepdims=False))
+        x1, ph1 = step(x, slope, base)
 
-    xn, _ = jax.lax.fori_loop(1, n, more, (x1, ph1))
-    return xn
+        def more(i, carry):
+            xi, ph = carry
+            return step(xi, f(xi, dist(ph)), ph)
+
+        xn, _ = jax.lax.fori_loop(1, n, more, (x1, ph1))
+        return xn
+
+    def single(_):
+        return make_step(Ts, rot[:, :, 0])(x, slope, base)[0]
+
+    return jax.lax.cond(n == 1, single, general, None) if branch else general(None)
 
 
 def rk4_sample_auto(x, t, Ts, args: PlantArgs):

@@ -27,9 +27,11 @@ __all__ = ["sincos", "sincos_kernel", "atan", "atan_kernel", "single_evaluation"
 # divisions stand changes which multiplications and additions LLVM contracts into FMAs, hence
 # the last bit of some results, which the closed loop amplifies (to ~1e-6 relative in a 40-s
 # run's RMS error). So the divisions that evaluate each kernel once (issue 17) are placed only
-# while single_evaluation(True) is in force, which run_loop sets for the adaptive step count; the
-# loop with a fixed step count (the reproduction's) keeps the divisions of the verified
-# implementation, and its numbers stay those bit for bit (docs/performance.md).
+# while single_evaluation(True) is in force, which run_loop sets for a single run with the
+# adaptive step count. The loop with a fixed step count (the reproduction's) keeps the divisions
+# of the verified implementation, and its numbers stay those bit for bit; so does a batch
+# (vmap), where the new placement made a run's result depend on its lane in the call
+# (docs/performance.md).
 
 _ONCE: contextvars.ContextVar[bool] = contextvars.ContextVar("hydrolift_trig_once", default=False)
 
