@@ -151,6 +151,33 @@ def test_three_controllers_in_one_call_equal_three_single_runs():
                                    rtol=1e-10, atol=0)
 
 
+def test_a_small_batch_runs_lane_by_lane_with_each_run_s_own_result():
+    """A batch of at most LANE_BY_LANE_RUNS runs is run as single-run calls over the devices: the
+    same bits on one device or two, each lane the bits of that run alone, trajectories included;
+    and within round-off of the same runs in a vmapped batch (the next size up, 4 runs)."""
+    from hydrolift.batch import LANE_BY_LANE_RUNS
+
+    assert LANE_BY_LANE_RUNS == 3
+    trio = stack(CTRLS)
+    one = run_batch(trio, PS.plant, REF, PS.valve, PS.disturbance, Ts=TS, devices=1, log_every=50)
+    two = run_batch(trio, PS.plant, REF, PS.valve, PS.disturbance, Ts=TS, devices=2, log_every=50)
+    for k in one.metrics:
+        np.testing.assert_array_equal(one.metrics[k], two.metrics[k], err_msg=k)
+    np.testing.assert_array_equal(one.trajectories.x, two.trajectories.x)
+    assert one.trajectories.x.shape == (3, N // 50, 4)
+    for i, ctrl in enumerate(CTRLS):
+        alone = run_batch(ctrl, PS.plant, REF, PS.valve, PS.disturbance, Ts=TS, log_every=50)
+        for k in one.metrics:
+            np.testing.assert_array_equal(one.metrics[k][i], alone.metrics[k][0], err_msg=(i, k))
+        np.testing.assert_array_equal(one.trajectories.x[i], alone.trajectories.x[0])
+        np.testing.assert_array_equal(one.trajectories.log["theta_hat"][i], alone.trajectories.log["theta_hat"][0])
+    four = run_batch(stack(CTRLS + [CTRLS[0]]), PS.plant, REF, PS.valve, PS.disturbance, Ts=TS)
+    for i in range(3):  # ADRC to 1e-12; ADRAC and AC amplify round-off (see the test above)
+        assert_metrics_close({k: one.metrics[k][i] for k in ("rms_error_deg", "max_abs_error_deg", "max_abs_u_V")},
+                             {k: four.metrics[k][i] for k in ("rms_error_deg", "max_abs_error_deg", "max_abs_u_V")},
+                             rtol=1e-12 if i == 1 else 1e-9)
+
+
 def test_decimated_trajectories_are_every_kth_row():
     """log_every=10 returns rows 0, 10, 20, ... of the full log (t, reference, x, u exactly the
     rows of the log_every=1 run for ADRC, whose loop is insensitive to round-off, to 1e-12)."""

@@ -52,6 +52,13 @@ BATCH_AXES = ("controllers", "plants", "references", "valves", "disturbances", "
 MIN_LANES = 8
 """Smallest number of runs per device when :func:`run_batch` chooses the device count itself."""
 
+LANE_BY_LANE_RUNS = 3
+"""A batch of at most this many runs is run lane by lane: each run one call of the single run's
+kernel (:func:`hydrolift.loop.run_loop` unbatched), the calls spread over the devices. A ``vmap``
+this narrow vectorises nothing and loses the single run's per-sample branches (measured
+2026-12-20, Case 1: ADRAC, ADRC and AC as one 3-lane call 0.17 s, as three calls over two
+devices 0.12 s, three full-log ``simulate`` calls 0.15 s)."""
+
 PERTURBED_FIELDS = ("m", "J", "B", "Af", "beta_e", "kt", "Ct")
 """Plant parameters that :func:`perturbed_plants` varies by default: the physical parameters
 behind theta of eq. (17) (and J). The geometry, areas, volumes and pressures are left nominal:
@@ -176,6 +183,42 @@ def _batch_function(in_axes: tuple, substeps: int, log_every: int | None, final_
                    compiler_options=COMPILER_OPTIONS)
 
 
+@lru_cache(maxsize=None)
+def _lane_function(substeps: int, log_every: int | None, final_fraction: float, default_x0: bool):
+    """The jitted unbatched run of :class:`_LaneByLane` (cached: one per setting)."""
+
+    def one(c, p, r, s, a, d, lim, xi, Ts, key):
+        return run_loop(c, p, s, a, d, lim, r, None if default_x0 else xi, Ts, key, substeps=substeps,
+                        log_every=log_every, metrics=True, final_fraction=final_fraction)
+
+    return jax.jit(one, compiler_options=COMPILER_OPTIONS)
+
+
+class _LaneByLane:
+    """The batch function of a batch of at most :data:`LANE_BY_LANE_RUNS` runs: called like the
+    vmapped one, it runs lane i on device ``i % n_dev`` (dispatched asynchronously, so the
+    devices run at once) and stacks the results; ``trace`` traces one lane's call."""
+
+    def __init__(self, fn, axes, n_runs: int, n_dev: int):
+        self.fn, self.axes, self.n_runs, self.n_dev = fn, axes, n_runs, n_dev
+
+    def lane(self, args, i):
+        return [a if ax is None else jax.tree_util.tree_map(lambda leaf: leaf[i], a) for a, ax in zip(args, self.axes)]
+
+    def __call__(self, *args):
+        devices = jax.local_devices()[:self.n_dev]
+        outs = []
+        for i in range(self.n_runs):
+            lane = self.lane(args, i)
+            if self.n_dev > 1:  # with one device, the arrays stay where the caller committed them
+                lane = jax.device_put(lane, devices[i % self.n_dev])
+            outs.append(self.fn(*lane))
+        return jax.tree_util.tree_map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *outs)
+
+    def trace(self, *args):
+        return self.fn.trace(*self.lane(args, 0))
+
+
 def _pad(tree, axis, total):
     """Repeat the last run along ``axis`` up to ``total`` runs (padding for equal shards)."""
     if axis is None:
@@ -248,7 +291,8 @@ def run_batch(
     devices : int, optional
         Number of CPU devices to shard the runs over (default: all local devices, but at least
         :data:`MIN_LANES` runs per device). The batch is padded with copies of its last run to a
-        multiple of it, and the copies dropped.
+        multiple of it, and the copies dropped. A batch of at most :data:`LANE_BY_LANE_RUNS`
+        runs is run as that many single-run calls, spread over the devices.
     sensors, actuators : optional
         The loop's stages (:mod:`hydrolift.stages`; default: ideal sensors, the valves' dead-zone).
     keys : (2,) or (B, 2) PRNG key data, optional
@@ -349,13 +393,15 @@ def _prepare(controllers, plants, references, valves, disturbances, *, Ts, subst
         raise ConfigError("batch", sorted(sizes), "batched arguments of one common length (runs)")
     B = sizes.pop() if sizes else 1
     n_samples = int(np.shape(ref)[-2])
+    lane_by_lane = B <= LANE_BY_LANE_RUNS
     if devices is None:
         # at least MIN_LANES runs per device: a narrow vmap vectorises poorly, and splitting a
-        # small batch costs more than it saves (measured: 3 runs take 2x longer on 2 devices)
-        n_dev = max(1, min(jax.local_device_count(), B // MIN_LANES))
+        # small batch costs more than it saves (measured: 3 runs take 2x longer on 2 devices);
+        # lane by lane, every device takes calls
+        n_dev = max(1, min(jax.local_device_count(), B if lane_by_lane else B // MIN_LANES))
     else:
         n_dev = max(1, min(int(devices), jax.local_device_count(), B))
-    total = -(-B // n_dev) * n_dev
+    total = B if lane_by_lane else -(-B // n_dev) * n_dev
     if total != B:
         args = [_pad(a, ax, total) if a is not None else None for a, ax in zip(args, run_axes)]
     if B == 1 and all(a is None for a in run_axes):
@@ -369,8 +415,13 @@ def _prepare(controllers, plants, references, valves, disturbances, *, Ts, subst
     default_x0 = x0 is None
     if default_x0:
         args[7] = jnp.zeros(())
+    call_args = (*args[:8], jnp.asarray(Ts, dtype=float), args[8])
+    if lane_by_lane:
+        axes = (*run_axes[:7], None if default_x0 else run_axes[7], None, run_axes[8])
+        lanes = _LaneByLane(_lane_function(substeps, log_every, float(final_fraction), default_x0), axes, B, n_dev)
+        return lanes, call_args, B, n_samples, substeps
     fn = _batch_function(tuple(run_axes), substeps, log_every, float(final_fraction), n_dev, default_x0)
-    return fn, (*args[:8], jnp.asarray(Ts, dtype=float), args[8]), B, n_samples, substeps
+    return fn, call_args, B, n_samples, substeps
 
 
 def perturbed_plants(
