@@ -260,7 +260,7 @@ def stability_table(q_start=0.0, x_vs=(5.0, 10.0, 15.0, 20.0, 30.0, 40.0), ns=(1
     return lines
 
 
-_auto_rows = jax.jit(jax.vmap(lambda x, t, xv, plant, dist: rk4_sample_auto(x, t, TS, PlantArgs(xv, plant, dist)),
+_auto_rows = jax.jit(jax.vmap(lambda x, t, xv, plant, dist: rk4_sample_auto(x, t, TS, PlantArgs(xv, plant, dist), branch=False),
                               in_axes=(0, 0, 0, None, None)))
 
 

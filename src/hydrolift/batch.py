@@ -56,8 +56,10 @@ LANE_BY_LANE_RUNS = 3
 """A batch of at most this many runs is run lane by lane: each run one call of the single run's
 kernel (:func:`hydrolift.loop.run_loop` unbatched), the calls spread over the devices. A ``vmap``
 this narrow vectorises nothing and loses the single run's per-sample branches (measured
-2026-12-20, Case 1: ADRAC, ADRC and AC as one 3-lane call 0.17 s, as three calls over two
-devices 0.12 s, three full-log ``simulate`` calls 0.15 s)."""
+2026-12-20, Case 1, ADRAC, ADRC and AC: one 3-lane call 0.17-0.20 s, three calls over two
+devices 0.12-0.14 s, three full-log ``simulate`` calls 0.15-0.25 s; docs/performance.md). A
+run's last bits therefore depend on whether its call holds at most this many runs (as they
+may on a call's width anyway): compare runs of one call, or allow for round-off."""
 
 PERTURBED_FIELDS = ("m", "J", "B", "Af", "beta_e", "kt", "Ct")
 """Plant parameters that :func:`perturbed_plants` varies by default: the physical parameters
@@ -292,7 +294,7 @@ def run_batch(
         Number of CPU devices to shard the runs over (default: all local devices, but at least
         :data:`MIN_LANES` runs per device). The batch is padded with copies of its last run to a
         multiple of it, and the copies dropped. A batch of at most :data:`LANE_BY_LANE_RUNS`
-        runs is run as that many single-run calls, spread over the devices.
+        runs is run as that many single-run calls, one device per run as far as they go.
     sensors, actuators : optional
         The loop's stages (:mod:`hydrolift.stages`; default: ideal sensors, the valves' dead-zone).
     keys : (2,) or (B, 2) PRNG key data, optional
@@ -308,7 +310,9 @@ def run_batch(
     Everything that varies between runs is a traced value: changing gains, parameters,
     references (of the same length) or the controller among ADRAC, ADRC and AC reuses the
     compiled function. A new batch size, sample count, ``substeps``, ``log_every`` or
-    ``in_axes`` compiles anew. The metrics match those computed with NumPy from full
+    ``in_axes`` compiles anew. A batch of up to :data:`LANE_BY_LANE_RUNS` runs is computed lane
+    by lane with the single run's kernel, a wider one vectorised: the same run can differ in its
+    last bits between the two, which a long closed loop amplifies. The metrics match those computed with NumPy from full
     single-run trajectories (tests/test_batch.py); for a faulted run they cover the samples
     before the fault (``t < fault_time``).
     """

@@ -514,7 +514,7 @@ def _run_loop(controller, plant, sensors, actuator, disturbance, limits, referen
             # the phases at (k + 1) Ts: one rotation by omega Ts (6 operations a sinusoid instead
             # of a sine and cosine), afresh every AUTO_PHASE_ANCHOR samples (defaults)
             base_next = jax.lax.cond((k + 1) % defaults.AUTO_PHASE_ANCHOR == 0,
-                                     lambda _: phase_base((k + 1) * Ts, disturbance, polynomial=True, one=consts.one),
+                                     lambda _: phase_base((k + 1) * Ts, disturbance, polynomial=True, one=once(consts.one)),
                                      lambda _: advance_phases(base, rot), None)
         else:
             base_next = phase_base((k + 1) * Ts, disturbance)

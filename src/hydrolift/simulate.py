@@ -63,10 +63,10 @@ def _run_impl(controller, plant, sensors, actuator, disturbance, limits, referen
     return traj
 
 
-_run_tuned = jax.jit(_run_impl, static_argnames=("substeps", "log_every"), compiler_options=COMPILER_OPTIONS)
+_run_tuned = jax.jit(_run_impl, static_argnames=("substeps", "log_every", "batched"), compiler_options=COMPILER_OPTIONS)
 # JAX accepts compiler options only on a top-level jit: inside a user's own jit, grad or vmap the
 # same function is traced without them (the results are identical; only compile time differs).
-_run_nested = jax.jit(_run_impl, static_argnames=("substeps", "log_every"))
+_run_nested = jax.jit(_run_impl, static_argnames=("substeps", "log_every", "batched"))
 
 
 def _top_level(args) -> bool:
@@ -75,7 +75,10 @@ def _top_level(args) -> bool:
 
 
 def _run(*args, **kwargs):
-    return (_run_tuned if _top_level(args) else _run_nested)(*args, **kwargs)
+    # inside a user's jit, grad or vmap the run takes the branch-free trace of a batch: under
+    # vmap (which cannot be told from jit here) per-run conds would evaluate both sides
+    top = _top_level(args)
+    return (_run_tuned if top else _run_nested)(*args, batched=not top, **kwargs)
 
 
 def run_function_cache_size() -> int:

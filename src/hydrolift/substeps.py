@@ -192,8 +192,9 @@ def one_step_suffices(slope, terms, kx_bound, consts, Ts, extra_rate=0.0, *, bou
     """
     c = consts
     slope_max = 1.0 / jnp.sqrt(jnp.sqrt(c.pt2))  # r'(0) = p_t^(-1/2); inf at p_t = 0
-    lam1 = jnp.abs(c.beta_e / terms.V1) * (c.Ct + kx_bound * slope_max)
-    lam2 = jnp.abs(c.beta_e / terms.V2) * (c.Ct + kx_bound * slope_max)
+    kx = jnp.abs(kx_bound)  # a bound: its magnitude (substep_count's callers pass |k_t x_v|)
+    lam1 = jnp.abs(c.beta_e / terms.V1) * (jnp.abs(c.Ct) + kx * slope_max)
+    lam2 = jnp.abs(c.beta_e / terms.V2) * (jnp.abs(c.Ct) + kx * slope_max)
 
     def accuracy4(lam, rate):  # (Ts lambda)^4 Ts |Pdot| / (120 tol)
         q = Ts * lam
@@ -296,10 +297,11 @@ def rk4_auto(x, base, Ts, n, slope, f, disturbance, rot, one=1.0, *, branch: boo
     return jax.lax.cond(n == 1, single, general, None) if branch else general(None)
 
 
-def rk4_sample_auto(x, t, Ts, args: PlantArgs):
-    """:func:`rk4_sample` with the adaptive step count: ``(x(t + Ts), n)`` (the loop's arithmetic
-    for the paper's actuator, as one function of one sample: for the convergence study's
-    one-sample defect and step counts along a trajectory).
+def rk4_sample_auto(x, t, Ts, args: PlantArgs, *, branch: bool = True):
+    """:func:`rk4_sample` with the adaptive step count: ``(x(t + Ts), n)`` (the loop's step
+    count and RK4 for the paper's actuator, as one function of one sample: for the convergence
+    study's one-sample defect and step counts along a trajectory; the loop's own sample, with
+    its rotated phases and trig trace, agrees to round-off).
 
     Parameters
     ----------
@@ -311,6 +313,8 @@ def rk4_sample_auto(x, t, Ts, args: PlantArgs):
         sample time, s.
     args : PlantArgs
         the held spool opening and the parameters.
+    branch : bool
+        As for :func:`substep_count` and :func:`rk4_auto`: False where the function is vmapped.
     """
     consts = plant_constants(args.plant)
     dist = args.disturbance
@@ -324,6 +328,6 @@ def rk4_sample_auto(x, t, Ts, args: PlantArgs):
     xs = tuple(x[i] for i in range(4))
     d0 = at_phases(base, dist)
     slope, terms = f(xs, d0)
-    n = substep_count(xs, slope, terms, jnp.abs(kx), opening, consts, Ts)
-    xn = rk4_auto(xs, base, Ts, n, slope, lambda xi, d: f(xi, d)[0], dist, rot, consts.one)
+    n = substep_count(xs, slope, terms, jnp.abs(kx), opening, consts, Ts, branch=branch)
+    xn = rk4_auto(xs, base, Ts, n, slope, lambda xi, d: f(xi, d)[0], dist, rot, consts.one, branch=branch)
     return jnp.stack(xn), n

@@ -192,7 +192,13 @@ def atan(x, one=None):
 
 @jax.custom_jvp
 def atan_kernel(x):
-    """The arithmetic of :func:`atan` (its JVP the analytic one)."""
+    """The arithmetic of :func:`atan` (its JVP the analytic one).
+
+    Parameters
+    ----------
+    x
+        the argument.
+    """
     ax = jnp.abs(x)
     big = ax > _T3P8
     mid = (~big) & (ax > 0.66)
