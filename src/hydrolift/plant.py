@@ -205,6 +205,7 @@ class PlantConstants(NamedTuple):
     Ps: Any
     Pr: Any
     pt2: Any  # p_transition^2
+    slope_max: Any  # p_transition^(-1/2): the orifice slope's largest value, at dp = 0 (inf at p_t = 0)
     kt: Any
     one: Any  # 1.0 as a traced value (see hydrolift.trig.sincos)
 
@@ -225,6 +226,7 @@ def plant_constants(p: PlantParams) -> PlantConstants:
         Ps=p.Ps,
         Pr=p.Pr,
         pt2=p.p_transition * p.p_transition,
+        slope_max=1.0 / jnp.sqrt(p.p_transition),
         kt=p.kt,
         one=p.A1 / p.A1,
     )

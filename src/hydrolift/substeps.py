@@ -191,10 +191,10 @@ def one_step_suffices(slope, terms, kx_bound, consts, Ts, extra_rate=0.0, *, bou
         the largest estimated pressure error over the sample, Pa.
     """
     c = consts
-    slope_max = 1.0 / jnp.sqrt(jnp.sqrt(c.pt2))  # r'(0) = p_t^(-1/2); inf at p_t = 0
     kx = jnp.abs(kx_bound)  # a bound: its magnitude (substep_count's callers pass |k_t x_v|)
-    lam1 = jnp.abs(c.beta_e / terms.V1) * (jnp.abs(c.Ct) + kx * slope_max)
-    lam2 = jnp.abs(c.beta_e / terms.V2) * (jnp.abs(c.Ct) + kx * slope_max)
+    # r'(0) = p_t^(-1/2), a per-run constant (PlantConstants.slope_max; inf at p_t = 0)
+    lam1 = jnp.abs(c.beta_e / terms.V1) * (jnp.abs(c.Ct) + kx * c.slope_max)
+    lam2 = jnp.abs(c.beta_e / terms.V2) * (jnp.abs(c.Ct) + kx * c.slope_max)
 
     def accuracy4(lam, rate):  # (Ts lambda)^4 Ts |Pdot| / (120 tol)
         q = Ts * lam

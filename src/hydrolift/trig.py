@@ -16,7 +16,7 @@ from typing import Iterator
 import jax
 import jax.numpy as jnp
 
-__all__ = ["sincos", "sincos_kernel", "atan", "atan_kernel", "single_evaluation", "evaluating_once", "once"]
+__all__ = ["sincos", "sincos_kernel", "atan", "atan_kernel", "single_evaluation", "once"]
 
 
 # ---- where XLA evaluates the kernels ----------------------------------------------------------------
@@ -51,11 +51,6 @@ def single_evaluation(enabled: bool) -> Iterator[None]:
         yield
     finally:
         _ONCE.reset(token)
-
-
-def evaluating_once() -> bool:
-    """Whether :func:`single_evaluation` is in force (True) at this point of the trace."""
-    return _ONCE.get()
 
 
 def once(one):
