@@ -42,7 +42,12 @@ def test_one_spec_for_every_controller_but_its_name():
     base = specs["adrac"]
     for c, s in specs.items():
         assert s["tune"]["controller"] == c
-        assert {**s, "tune": {**s["tune"], "controller": "adrac"}} == base
+        # the start differs only where the gain set has the field: the bumpless start of the ADRAC family (D31)
+        assert s["tune"].get("set", {}) == ({"bumpless": 1.0} if c in ("adrac", "adrc", "ac") else {})
+        assert {**s, "tune": {**s["tune"], "controller": "adrac", "set": {"bumpless": 1.0}}} == base
+        plain = ar.arena_spec(c, preset="full", start=False)
+        assert "set" not in plain["tune"] and tune_pkg.parse_spec(plain).start.replace(**ar.start_set(c)) \
+            == tune_pkg.parse_spec(s).start
     held, train = base["heldout"], base["train"]
     n_held = (len(held["cases"]) + held["random_references"]) * held["plants"] * held["noise_seeds"]
     assert n_held >= 64  # the held-out set per controller
@@ -52,6 +57,7 @@ def test_one_spec_for_every_controller_but_its_name():
     for v in ar.ADRAC_VARIANTS:
         s = tune_pkg.parse_spec(ar.arena_spec(v, preset="full"))
         assert s.controller == "adrac" and s.start.observer == v.split("/")[1] and ar.slug(v) == v.replace("/", "_")
+        assert s.start.bumpless == 1.0
         assert [t.name for t in s.names] == [t.name for t in tune_pkg.parse_spec(base).names]
 
 
@@ -63,6 +69,16 @@ def test_same_seed_same_leaderboard_and_resume_skips_finished_tunings(tmp_path, 
     a = ar.arena(tmp_path / "a", **kw)
     assert len(a.rows["controller"]) == 2 * 2 * 16 and set(a.rows) == set(ar.ROW_COLUMNS)
     assert len(a.board) == 4 and {r["gains"] for r in a.board} == {"default", "tuned"}
+    # the default rows are the shipped set as it is, not the arena's bumpless start (START_SET, D31):
+    # checked against both, run here on the held-out scenarios (at 1 % of the length the start dominates)
+    spec = tune_pkg.parse_spec(ar.arena_spec("adrc", budget=ar.POPSIZE, duration_scale=0.01))
+    shipped = tune_pkg.parse_spec(ar.arena_spec("adrc", budget=ar.POPSIZE, duration_scale=0.01, start=False)).start
+    assert spec.start.bumpless == 1.0 and shipped.bumpless == 0.0
+    runs = tune_pkg.evaluate([shipped, spec.start], tune_pkg.load_scenarios(spec)[1], spec).runs
+    default = (a.rows["controller"] == "adrc") & (a.rows["gains"] == "default")
+    np.testing.assert_array_equal(a.rows["max_abs_u_V"][default], runs["max_abs_u_V"][0])
+    assert not np.array_equal(runs["max_abs_u_V"][0], runs["max_abs_u_V"][1])
+    assert "bumpless = 1" in (tmp_path / "a" / "gains" / "adrc_tuned.toml").read_text()
     real = tune_pkg.tune
     calls: list[str] = []
 

@@ -45,7 +45,8 @@ from hydrolift.outputs import io as hio
 from .arena_report import slug
 
 __all__ = ["arena", "ArenaResult", "PRESETS", "CONTROLLERS", "ADRAC_VARIANTS", "slug", "arena_spec", "leaderboard", "ARENA_FILES",
-           "LEADERBOARD_COLUMNS", "ROW_COLUMNS", "VARY", "POPSIZE"]
+           "LEADERBOARD_COLUMNS", "ROW_COLUMNS", "VARY", "POPSIZE",
+           "START_SET", "start_set"]
 
 CONTROLLERS = ("adrac", "adrc", "ac", "pid", "pid+dzi", "arc", "ladrc")
 """The controllers of the arena, in the order of its tables."""
@@ -81,6 +82,14 @@ PRESETS: dict[str, dict[str, Any]] = {
              "heldout": {"cases": [1, 2], "random_references": 6, "reference_duration_s": 40.0, "plants": 4, "noise_seeds": 2}},
 }
 """The presets: the training and held-out scenario sets and the default budget (docs/arena.md)."""
+
+START_SET = {"bumpless": 1.0}
+"""What the arena sets in each controller's start gain set where the gain set has the field (a
+static choice, not a tuned gain; ``[tune] set``): the bumpless start (D31) of ADRAC, ADRC and AC.
+Their observers otherwise start with zero disturbance estimates (D17), and on a plant heavier than
+the controller's model the first samples then command a peak: 11.9 V at t = 1.5 ms on the first
+full arena's held-out plant with m +19 % (docs/arena.md, "The start"). The default-gain row of
+the leaderboard keeps the shipped set as it is (without this), so it still shows the paper's gains."""
 
 HELDOUT_SEED_OFFSET = 1000
 """The held-out set's seed is the arena's + this: other plants, noise and random references."""
@@ -148,7 +157,7 @@ def _scaled(section: Mapping[str, Any], scale: float) -> dict[str, Any]:
 
 
 def arena_spec(controller: str, *, params: str = "realistic", preset: str = "quick", budget: int | None = None, seed: int = 0,
-               duration_scale: float = 1.0) -> dict[str, Any]:
+               duration_scale: float = 1.0, start: bool = True) -> dict[str, Any]:
     """The tuning spec (a parsed-TOML dict for :func:`hydrolift.studies.tune.parse_spec`) of one
     controller in the arena: everything but ``controller`` is the same for every controller.
 
@@ -167,17 +176,33 @@ def arena_spec(controller: str, *, params: str = "realistic", preset: str = "qui
         the arena's seed (tuning and training sets; the held-out set's is seed + 1000).
     duration_scale : float
         scales every run's length (for tests), in (0, 1].
+    start : bool
+        True (default): the start gain set has :data:`START_SET` where it has the fields; False:
+        the shipped default set as it is (the leaderboard's default-gain row).
     """
     p = PRESETS[preset]
     vary = {"vary": VARY}
     name, _, variant = controller.partition("/")
+    changes = start_set(name) if start else {}
+    if variant:
+        changes["observer"] = variant
     return {
         "tune": {"controller": name, "method": "cmaes", "budget": int(p["budget"] if budget is None else budget),
-                 "popsize": POPSIZE, "seed": int(seed), "plant_set": str(params), **({"set": {"observer": variant}} if variant else {})},
+                 "popsize": POPSIZE, "seed": int(seed), "plant_set": str(params), **({"set": changes} if changes else {})},
         "objective": json.loads(json.dumps(OBJECTIVE)),
         "train": {**_scaled(p["train"], duration_scale), **vary, "seed": int(seed)},
         "heldout": {**_scaled(p["heldout"], duration_scale), **vary, "seed": int(seed) + HELDOUT_SEED_OFFSET},
     }
+
+
+def start_set(controller: str) -> dict[str, Any]:
+    """The fields of :data:`START_SET` that ``controller``'s gain set has (its ``[tune] set`` in the arena)."""
+    import dataclasses
+
+    from hydrolift.controllers import registry
+
+    fields = {f.name for f in dataclasses.fields(registry.get(controller).gains_type)}
+    return {k: v for k, v in START_SET.items() if k in fields}
 
 
 def _quantile(v, q):
@@ -316,6 +341,10 @@ def arena(out_dir: str | os.PathLike, *, force: bool = False, progress: Callable
         except ConfigError as err:
             field_name = "--params" if err.field.startswith("tune.plant_set") else err.field
             raise ConfigError(field_name, err.value, f"{err.valid} (controller {c!r} in the arena)", err.source or "command line") from None
+    # the shipped default sets as they are, where the arena's start differs (START_SET): the default rows
+    specs_as_shipped = {c: (tn.parse_spec(arena_spec(c, params=params, preset=preset, budget=budget, seed=seed,
+                                                     duration_scale=duration_scale, start=False)).start
+                            if start_set(c.partition("/")[0]) else None) for c in controllers}
     out = Path(out_dir)
     if resume:
         if not (out / "arena_state.json").is_file():
@@ -351,7 +380,11 @@ def arena(out_dir: str | os.PathLike, *, force: bool = False, progress: Callable
             if result.interrupted:
                 raise KeyboardInterrupt
             assert result.heldout is not None
-            part = _heldout_rows(c, result.heldout)
+            heldout = dict(result.heldout)
+            if specs_as_shipped[c] is not None:  # the default row: the shipped set as it is, not the arena's start
+                say(f"arena {i + 1}/{len(controllers)}: {c}: held-out runs of the default gains as shipped (without {START_SET})")
+                heldout["start"] = _as_shipped_runs(spec, specs_as_shipped[c])
+            part = _heldout_rows(c, heldout)
             info = {"hash": spec.hash, "evaluations": result.evaluations, "elapsed_s": result.elapsed_s,
                     "wall_s": time.perf_counter() - t0, "feasible": result.feasible,
                     "train_median_rms_error_deg": float(np.median(result.train["tuned"]["rms_error_deg"])),
@@ -372,6 +405,16 @@ def arena(out_dir: str | os.PathLike, *, force: bool = False, progress: Callable
 
     files += write_arena_report(out, rows, board, specs, timings, params=params, preset=preset, seed=seed, figures=figures)
     return ArenaResult(out, rows, board, timings, {c: s.hash for c, s in specs.items()}, files)
+
+
+def _as_shipped_runs(spec, gains) -> dict[str, np.ndarray]:
+    """The held-out runs of ``gains`` (the shipped default set) on ``spec``'s held-out scenarios."""
+    from hydrolift.studies import tune as tn
+
+    _, held = tn.load_scenarios(spec)
+    assert held is not None
+    # two copies: the batch shape of the tuning's own held-out call (start, tuned), so its compiled loop is reused
+    return {k: np.asarray(v[0]) for k, v in tn.evaluate([gains, gains], held, spec).runs.items()}
 
 
 def _write_gains(out: Path, controller: str, spec, folder: Path) -> Path:
