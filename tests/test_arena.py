@@ -1,7 +1,7 @@
 """The arena (hydrolift.studies.arena, issue 27): bad input through the command line (one line,
-exit 2, before anything runs), one spec for every controller but its name, and on the smallest
-form of the quick preset: the same seed gives the same leaderboard, and a killed arena resumes
-without re-running the finished tunings."""
+exit 2, before anything runs), one spec for every controller but its name and start, and on the
+smallest form of the quick preset: the same seed gives the same leaderboard, the default rows are
+the shipped sets as they are, and a killed arena resumes without re-running the finished tunings."""
 
 from __future__ import annotations
 
@@ -37,7 +37,7 @@ def test_the_arena_options_are_refused_by_other_studies(tmp_path, capsys):
     assert "--budget" in line and "'paper' does not" in line and len(line.splitlines()) == 1
 
 
-def test_one_spec_for_every_controller_but_its_name():
+def test_one_spec_for_every_controller_but_its_name_and_start():
     specs = {c: ar.arena_spec(c, preset="full") for c in ar.CONTROLLERS}
     base = specs["adrac"]
     for c, s in specs.items():
