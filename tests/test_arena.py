@@ -46,8 +46,9 @@ def test_one_spec_for_every_controller_but_its_name_and_start():
         assert s["tune"].get("set", {}) == ({"bumpless": 1.0} if c in ("adrac", "adrc", "ac") else {})
         assert {**s, "tune": {**s["tune"], "controller": "adrac", "set": {"bumpless": 1.0}}} == base
         plain = ar.arena_spec(c, preset="full", start=False)
-        assert "set" not in plain["tune"] and tune_pkg.parse_spec(plain).start.replace(**ar.start_set(c)) \
-            == tune_pkg.parse_spec(s).start
+        shipped = tune_pkg.parse_spec(plain).start
+        assert "set" not in plain["tune"] and shipped.replace(**ar.start_set(c)) == tune_pkg.parse_spec(s).start
+        assert getattr(shipped, "bumpless", 0.0) == 0.0  # the shipped sets keep the paper's start
     held, train = base["heldout"], base["train"]
     n_held = (len(held["cases"]) + held["random_references"]) * held["plants"] * held["noise_seeds"]
     assert n_held >= 64  # the held-out set per controller
@@ -71,14 +72,16 @@ def test_same_seed_same_leaderboard_and_resume_skips_finished_tunings(tmp_path, 
     assert len(a.board) == 4 and {r["gains"] for r in a.board} == {"default", "tuned"}
     # the default rows are the shipped set as it is, not the arena's bumpless start (START_SET, D31):
     # checked against both, run here on the held-out scenarios (at 1 % of the length the start dominates)
-    spec = tune_pkg.parse_spec(ar.arena_spec("adrc", budget=ar.POPSIZE, duration_scale=0.01))
-    shipped = tune_pkg.parse_spec(ar.arena_spec("adrc", budget=ar.POPSIZE, duration_scale=0.01, start=False)).start
-    assert spec.start.bumpless == 1.0 and shipped.bumpless == 0.0
-    runs = tune_pkg.evaluate([shipped, spec.start], tune_pkg.load_scenarios(spec)[1], spec).runs
-    default = (a.rows["controller"] == "adrc") & (a.rows["gains"] == "default")
-    np.testing.assert_array_equal(a.rows["max_abs_u_V"][default], runs["max_abs_u_V"][0])
-    assert not np.array_equal(runs["max_abs_u_V"][0], runs["max_abs_u_V"][1])
-    assert "bumpless = 1" in (tmp_path / "a" / "gains" / "adrc_tuned.toml").read_text()
+    for c in ("adrc", "ac"):
+        spec = tune_pkg.parse_spec(ar.arena_spec(c, budget=ar.POPSIZE, duration_scale=0.01))
+        shipped = tune_pkg.parse_spec(ar.arena_spec(c, budget=ar.POPSIZE, duration_scale=0.01, start=False)).start
+        assert spec.start.bumpless == 1.0 and shipped.bumpless == 0.0
+        runs = tune_pkg.evaluate([shipped, spec.start], tune_pkg.load_scenarios(spec)[1], spec).runs
+        default = (a.rows["controller"] == c) & (a.rows["gains"] == "default")
+        for k in ("rms_error_deg", "max_abs_error_deg", "max_abs_u_V", "faulted"):
+            np.testing.assert_array_equal(a.rows[k][default], runs[k][0], err_msg=f"{c} {k}")
+        assert not np.array_equal(runs["max_abs_u_V"][0], runs["max_abs_u_V"][1]), c
+        assert "bumpless = 1" in (tmp_path / "a" / "gains" / f"{c}_tuned.toml").read_text()
     real = tune_pkg.tune
     calls: list[str] = []
 

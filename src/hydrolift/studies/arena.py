@@ -4,14 +4,17 @@
 
 For each controller of :data:`CONTROLLERS` (``adrac``, ``adrc``, ``ac``, ``pid``, ``pid+dzi``,
 ``arc``, ``ladrc``) the arena builds ONE tuning spec (:func:`arena_spec`) that differs between the
-controllers only in ``controller``: the same method (CMA-ES), budget, population, seed, objective
-and constraints, the same training scenarios (cases, random references, plants, noise seeds of
-the preset) and the same held-out scenarios (other seeds for the plants, the noise and the
-random references). Each controller starts from its shipped default gains and searches its
-default tuning space (its registry entry's ``tuning_space``). The tuning is
-:func:`hydrolift.studies.tune.tune` into ``DIR/tune/<controller>/`` (its own files: tuned gains,
-history, report, checkpoint); its held-out evaluation runs the default and the tuned gains on the
-held-out scenarios (one batched call per reference), and those runs are the arena's rows.
+controllers only in ``controller`` and, where the gain set has the field, the start
+(:data:`START_SET`: the bumpless start of ADRAC, ADRC and AC): the same method (CMA-ES), budget,
+population, seed, objective and constraints, the same training scenarios (cases, random
+references, plants, noise seeds of the preset) and the same held-out scenarios (other seeds for
+the plants, the noise and the random references). Each controller starts from its shipped
+default gains (with :data:`START_SET` where it applies) and searches its default tuning space (its
+registry entry's ``tuning_space``). The tuning is :func:`hydrolift.studies.tune.tune` into
+``DIR/tune/<controller>/`` (its own files: tuned gains, history, report, checkpoint; its report's
+"start" is the arena's start); its held-out evaluation of the tuned gains gives the arena's
+``tuned`` rows, and the shipped default set as it is, run on the same held-out scenarios (one
+batched call per reference), the ``default`` rows.
 
 Outputs (docs/arena.md, docs/outputs.md): ``arena.parquet`` (every held-out run: controller x
 {default, tuned} x scenario), ``leaderboard.csv`` (per controller and gain set: faults, median
@@ -159,7 +162,8 @@ def _scaled(section: Mapping[str, Any], scale: float) -> dict[str, Any]:
 def arena_spec(controller: str, *, params: str = "realistic", preset: str = "quick", budget: int | None = None, seed: int = 0,
                duration_scale: float = 1.0, start: bool = True) -> dict[str, Any]:
     """The tuning spec (a parsed-TOML dict for :func:`hydrolift.studies.tune.parse_spec`) of one
-    controller in the arena: everything but ``controller`` is the same for every controller.
+    controller in the arena: everything but ``controller`` and the start (:func:`start_set`) is the
+    same for every controller.
 
     Parameters
     ----------
@@ -201,7 +205,9 @@ def start_set(controller: str) -> dict[str, Any]:
 
     from hydrolift.controllers import registry
 
-    fields = {f.name for f in dataclasses.fields(registry.get(controller).gains_type)}
+    gains_type = registry.get(controller).gains_type
+    # a plug-in's gains type need not be a dataclass (the registry asks only for from_mapping): nothing to set
+    fields = {f.name for f in dataclasses.fields(gains_type)} if dataclasses.is_dataclass(gains_type) else set()
     return {k: v for k, v in START_SET.items() if k in fields}
 
 
@@ -335,8 +341,8 @@ def arena(out_dir: str | os.PathLike, *, force: bool = False, progress: Callable
     # every spec first: a bad plant set, a controller without a tuning space: refused before anything runs
     specs = {}
     for c in controllers:
-        data = arena_spec(c, params=params, preset=preset, budget=budget, seed=seed, duration_scale=duration_scale)
         try:
+            data = arena_spec(c, params=params, preset=preset, budget=budget, seed=seed, duration_scale=duration_scale)
             specs[c] = tn.parse_spec(data, source=None)
         except ConfigError as err:
             field_name = "--params" if err.field.startswith("tune.plant_set") else err.field
@@ -403,7 +409,8 @@ def arena(out_dir: str | os.PathLike, *, force: bool = False, progress: Callable
     files = [_write_parquet(out / "arena.parquet", rows), _write_leaderboard(out / "leaderboard.csv", board)]
     from .arena_report import write_arena_report
 
-    files += write_arena_report(out, rows, board, specs, timings, params=params, preset=preset, seed=seed, figures=figures)
+    files += write_arena_report(out, rows, board, specs, timings, params=params, preset=preset, seed=seed, figures=figures,
+                                starts={c: start_set(c.partition("/")[0]) for c in controllers})
     return ArenaResult(out, rows, board, timings, {c: s.hash for c, s in specs.items()}, files)
 
 
@@ -414,7 +421,10 @@ def _as_shipped_runs(spec, gains) -> dict[str, np.ndarray]:
     _, held = tn.load_scenarios(spec)
     assert held is not None
     # two copies: the batch shape of the tuning's own held-out call (start, tuned), so its compiled loop is reused
-    return {k: np.asarray(v[0]) for k, v in tn.evaluate([gains, gains], held, spec).runs.items()}
+    ev = tn.evaluate([gains, gains], held, spec)
+    if ev.infeasible[0] is not None:  # evaluate would have run the spec's start in its place: not the shipped set
+        raise ConfigError("gains", "(the shipped default set)", f"a gain set the loop can run ({ev.infeasible[0]})")
+    return {k: np.asarray(v[0]) for k, v in ev.runs.items()}
 
 
 def _write_gains(out: Path, controller: str, spec, folder: Path) -> Path:

@@ -85,7 +85,8 @@ def _ecdf_figure(rows, metric: str, label: str):
 
 
 def write_arena_report(out: Path, rows: Mapping[str, np.ndarray], board, specs: Mapping[str, Any], timings: Mapping[str, float], *,
-                       params: str, preset: str, seed: int, figures: bool = True) -> list[Path]:
+                       params: str, preset: str, seed: int, figures: bool = True,
+                       starts: Mapping[str, Mapping[str, Any]] | None = None) -> list[Path]:
     """Write report.md, report.html and figures/ecdf_*.png of an arena into ``out``.
 
     Parameters
@@ -104,11 +105,17 @@ def write_arena_report(out: Path, rows: Mapping[str, np.ndarray], board, specs: 
         the arena's settings.
     figures : bool
         draw the figures.
+    starts : mapping, optional
+        controller -> the fields its start sets on its default gains (the arena's ``START_SET``
+        where the gain set has them; empty or absent: none).
     """
     first = next(iter(specs.values()))
+    started = {c: dict(v) for c, v in (starts or {}).items() if v}
     md = ["# Arena: every controller tuned the same way, judged on held-out scenarios", ""]
     md += [f"- plant set `{params}`, preset `{preset}`, seed {seed}; every controller: CMA-ES, budget {first.budget} "
-           f"evaluations, population {first.popsize}, from its default gains over its default tuning space",
+           f"evaluations, population {first.popsize}, from its default gains over its default tuning space"
+           + (f"; the start of {', '.join(started)}: the default gains with {next(iter(started.values()))} (the bumpless start, "
+              "D31; `START_SET`); the `default` rows: the shipped sets as they are" if started else ""),
            f"- objective: {first.objective.error}, u penalty above {first.objective.u_limit_V:g} V (weights "
            f"{dict(first.objective.weights)}), constraints: "
            + (", ".join(f"{k} <= {v:g}" for k, v in first.objective.constraints.items()) or "none")
