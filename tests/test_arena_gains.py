@@ -1,5 +1,5 @@
 """The full arena's tuned gain sets, shipped as ``<controller>_arena`` (issue 27; docs/arena.md): one
-per controller, each naming the arena's spec hash, each usable by ``simulate``, ``montecarlo`` and
+per controller and per ADRAC observer variant (``adrac_<observer>_arena``), each naming the arena's spec hash, each usable by ``simulate``, ``montecarlo`` and
 ``export c``.
 
 The numbers these gains give on the held-out set are the arena's (docs/arena.md); here a short
@@ -21,10 +21,11 @@ from hydrolift.controllers import registry
 from hydrolift.core.tomlfile import set_source, shipped_sets
 from hydrolift.deploy.export_c import controller_code
 from hydrolift.studies import montecarlo as mc
-from hydrolift.studies.arena import CONTROLLERS, slug
+from hydrolift.studies.arena import ADRAC_VARIANTS, CONTROLLERS, slug
 from hydrolift.studies.montecarlo.spec import as_record
 
-ARENA = {f"{slug(c)}_arena": c for c in CONTROLLERS}
+ENTRIES = {f"{slug(c)}_arena": c for c in CONTROLLERS + ADRAC_VARIANTS}  # set name -> arena entry (adrac/<observer> too)
+ARENA = {name: c.partition("/")[0] for name, c in ENTRIES.items()}  # set name -> the controller that loads it
 U_MAX_V = 10.0  # the arena's constraint: p95 over runs of max |u| <= 10 V (studies.arena.OBJECTIVE)
 
 
@@ -34,9 +35,12 @@ def test_one_shipped_arena_set_per_arena_controller_with_the_spec_hash():
         path, _ = set_source(name)
         text = path.read_text(encoding="utf-8")
         assert re.search(r"spec hash [0-9a-f]{16}", text), name
-        assert f"of {controller!r}" in text and "plant set 'realistic'" in text and f'name = "{name}"' in text, name
+        assert f"of {ENTRIES[name]!r}" in text and "plant set 'realistic'" in text and f'name = "{name}"' in text, name
         entry = registry.get(controller)
-        assert as_record(entry.load_gains(name)) != as_record(entry.load_gains()), name  # tuned, not the default set
+        gains = entry.load_gains(name)
+        assert as_record(gains) != as_record(entry.load_gains()), name  # tuned, not the default set
+        if "/" in ENTRIES[name]:  # an observer variant: the set carries its observer
+            assert gains.observer == ENTRIES[name].split("/")[1], name
 
 
 @pytest.mark.slow
