@@ -348,9 +348,10 @@ def arena(out_dir: str | os.PathLike, *, force: bool = False, progress: Callable
             field_name = "--params" if err.field.startswith("tune.plant_set") else err.field
             raise ConfigError(field_name, err.value, f"{err.valid} (controller {c!r} in the arena)", err.source or "command line") from None
     # the shipped default sets as they are, where the arena's start differs (START_SET): the default rows
+    starts = {c: start_set(c.partition("/")[0]) for c in controllers}
     specs_as_shipped = {c: (tn.parse_spec(arena_spec(c, params=params, preset=preset, budget=budget, seed=seed,
                                                      duration_scale=duration_scale, start=False)).start
-                            if start_set(c.partition("/")[0]) else None) for c in controllers}
+                            if starts[c] else None) for c in controllers}
     out = Path(out_dir)
     if resume:
         if not (out / "arena_state.json").is_file():
@@ -410,7 +411,7 @@ def arena(out_dir: str | os.PathLike, *, force: bool = False, progress: Callable
     from .arena_report import write_arena_report
 
     files += write_arena_report(out, rows, board, specs, timings, params=params, preset=preset, seed=seed, figures=figures,
-                                starts={c: start_set(c.partition("/")[0]) for c in controllers})
+                                starts=starts)
     return ArenaResult(out, rows, board, timings, {c: s.hash for c, s in specs.items()}, files)
 
 
